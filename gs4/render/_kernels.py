@@ -1,0 +1,349 @@
+"""Numba kernels of the CPU rasteriser: per-Gaussian pixel bounds, tile binning,
+forward and backward compositing.
+
+Arrays are NumPy views of the torch tensors (no copies). ``G = V * N`` indexes a
+Gaussian in a view (``g = v * N + n``). Pixel ``(i, j)`` (row, column) has its centre
+at ``(j + 0.5, i + 0.5)``, as in gsplat.
+
+The rasteriser visits, for each 16x16 tile, its Gaussians front to back and, for each
+Gaussian, only the pixels of each row whose Mahalanobis distance puts the Gaussian's
+alpha at or above 1/255 (the row's span of the ellipse ``d^T Sigma^-1 d <= 2 ln(255 o)``).
+Per-pixel arithmetic then follows gsplat exactly (alpha clamp 0.999, skip below 1/255,
+stop before the Gaussian that takes transmittance to 1e-4 or below), so the result is
+the same as a naive loop over every pixel and every Gaussian. The backward pass walks
+each tile back to front from the last contributing Gaussian, recovering transmittance
+by division as gsplat does, and sums per-Gaussian gradients into per-thread buffers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+ALPHA_MIN = 1.0 / 255.0
+ALPHA_MAX = 0.999
+T_MIN = 1e-4
+# Margin on the squared radius of the span, so that floating-point rounding can only
+# make a span wider than the exact per-pixel test (which has the final say).
+_SPAN_REL = 1e-7
+_SPAN_ABS = 1e-7
+# No nnan/ninf: inputs are checked finite, and the flags would let LLVM drop checks.
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+N_GRAD_G = 6  # per (view, Gaussian): mean2d x, y, conic a, b, c, depth
+
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def pixel_bounds(means2d, conics, opacities, valid, n_gauss, width, height, bounds, radii2):
+    """Inclusive pixel box of every Gaussian's alpha >= 1/255 region, clipped to the image.
+
+    means2d [G, 2], conics [G, 3], opacities [N], valid [G] bool.
+    Writes bounds [G, 4] int64 (j0, j1, i0, i1; empty when j0 > j1 or i0 > i1) and
+    radii2 [G] float64 (2 ln(255 o), the squared Mahalanobis radius of that region).
+    """
+    n_all = means2d.shape[0]
+    for g in prange(n_all):
+        bounds[g, 0] = 0
+        bounds[g, 1] = -1
+        bounds[g, 2] = 0
+        bounds[g, 3] = -1
+        radii2[g] = 0.0
+        if not valid[g]:
+            continue
+        o = np.float64(opacities[g % n_gauss])
+        if o * 255.0 < 1.0:
+            continue
+        rr = 2.0 * math.log(255.0 * o)
+        a = np.float64(conics[g, 0])
+        b = np.float64(conics[g, 1])
+        c = np.float64(conics[g, 2])
+        det = a * c - b * b
+        if not (det > 0.0 and a > 0.0 and c > 0.0):
+            continue
+        rs = rr * (1.0 + _SPAN_REL) + _SPAN_ABS
+        ex = math.sqrt(rs * c / det)
+        ey = math.sqrt(rs * a / det)
+        mx = np.float64(means2d[g, 0])
+        my = np.float64(means2d[g, 1])
+        j0 = max(0.0, np.ceil(mx - ex - 0.5))
+        j1 = min(width - 1.0, np.floor(mx + ex - 0.5))
+        i0 = max(0.0, np.ceil(my - ey - 0.5))
+        i1 = min(height - 1.0, np.floor(my + ey - 0.5))
+        if j0 > j1 or i0 > i1:
+            continue
+        bounds[g, 0] = np.int64(j0)
+        bounds[g, 1] = np.int64(j1)
+        bounds[g, 2] = np.int64(i0)
+        bounds[g, 3] = np.int64(i1)
+        radii2[g] = rr
+
+
+@njit(cache=True)
+def bin_tiles(order, bounds, n_gauss, tile_size, tiles_x, tiles_y):
+    """Depth-ordered Gaussian lists per tile (a counting sort by tile).
+
+    order [V, N] int64: per view, Gaussian ids front to back; bounds [G, 4].
+    Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64 (values g),
+    where tile t's Gaussians, front to back, are pair_gauss[tile_start[t]:tile_start[t + 1]].
+    """
+    n_views = order.shape[0]
+    n_tiles = tiles_x * tiles_y
+    tile_start = np.zeros(n_views * n_tiles + 1, np.int64)
+    for g in range(n_views * n_gauss):
+        if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
+            continue
+        v = g // n_gauss
+        tx0 = bounds[g, 0] // tile_size
+        tx1 = bounds[g, 1] // tile_size
+        ty0 = bounds[g, 2] // tile_size
+        ty1 = bounds[g, 3] // tile_size
+        for ty in range(ty0, ty1 + 1):
+            base = v * n_tiles + ty * tiles_x + 1
+            for tx in range(tx0, tx1 + 1):
+                tile_start[base + tx] += 1
+    for t in range(n_views * n_tiles):
+        tile_start[t + 1] += tile_start[t]
+    pair_gauss = np.empty(tile_start[-1], np.int64)
+    cursor = tile_start[:-1].copy()
+    for v in range(n_views):
+        for k in range(n_gauss):
+            g = v * n_gauss + order[v, k]
+            if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
+                continue
+            tx0 = bounds[g, 0] // tile_size
+            tx1 = bounds[g, 1] // tile_size
+            ty0 = bounds[g, 2] // tile_size
+            ty1 = bounds[g, 3] // tile_size
+            for ty in range(ty0, ty1 + 1):
+                base = v * n_tiles + ty * tiles_x
+                for tx in range(tx0, tx1 + 1):
+                    t = base + tx
+                    pair_gauss[cursor[t]] = g
+                    cursor[t] += 1
+    return tile_start, pair_gauss
+
+
+@njit(inline="always")
+def _row_span(i, my, mx, a, b, c, rs, x0, x1):
+    """Columns [j0, j1] of row i inside the ellipse a dx^2 + 2 b dx dy + c dy^2 <= rs."""
+    dy = i + 0.5 - my
+    disc = a * rs - (a * c - b * b) * dy * dy
+    if disc < 0.0:
+        return 1, 0, dy
+    half = math.sqrt(disc) / a
+    centre = mx - 0.5 - b * dy / a
+    j0 = int(max(np.float64(x0), np.ceil(centre - half)))
+    j1 = int(min(np.float64(x1), np.floor(centre + half)))
+    return j0, j1, dy
+
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def rasterize_forward(
+    tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
+    n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    out_colors, out_depths, out_T, out_last, tile_pairs,
+):
+    """Front-to-back compositing of every tile.
+
+    colors [N, D], depths [G]. Writes out_colors [V, H, W, D], out_depths [V, H, W]
+    (sum of w z), out_T [V, H, W] final transmittance, out_last [V, H, W] int64 (pair
+    index of the last contributing Gaussian, -1 if none) and tile_pairs [V * T] int64
+    (pixel-Gaussian pairs that contributed, per tile).
+    """
+    n_tiles = tiles_x * tiles_y
+    n_dim = colors.shape[1]
+    n_pix = tile_size * tile_size
+    for t in prange(tile_start.shape[0] - 1):
+        v = t // n_tiles
+        tl = t - v * n_tiles
+        ty = tl // tiles_x
+        tx = tl - ty * tiles_x
+        x0 = tx * tile_size
+        y0 = ty * tile_size
+        x1 = min(x0 + tile_size, width) - 1
+        y1 = min(y0 + tile_size, height) - 1
+        n_inside = (x1 - x0 + 1) * (y1 - y0 + 1)
+        trans = np.ones(n_pix, np.float64)
+        acc = np.zeros((n_pix, n_dim), np.float64)
+        acc_depth = np.zeros(n_pix, np.float64)
+        last = np.full(n_pix, -1, np.int64)
+        done = np.zeros(n_pix, np.bool_)
+        n_done = 0
+        n_pairs = 0
+        for idx in range(tile_start[t], tile_start[t + 1]):
+            g = pair_gauss[idx]
+            n = g - v * n_gauss
+            a = np.float64(conics[g, 0])
+            b = np.float64(conics[g, 1])
+            c = np.float64(conics[g, 2])
+            mx = np.float64(means2d[g, 0])
+            my = np.float64(means2d[g, 1])
+            o = np.float64(opacities[n])
+            z = np.float64(depths[g])
+            rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            i0 = max(bounds[g, 2], y0)
+            i1 = min(bounds[g, 3], y1)
+            for i in range(i0, i1 + 1):
+                j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                row = (i - y0) * tile_size - x0
+                for j in range(j0, j1 + 1):
+                    p = row + j
+                    if done[p]:
+                        continue
+                    dx = j + 0.5 - mx
+                    sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+                    if sigma < 0.0:
+                        continue
+                    alpha = min(ALPHA_MAX, o * math.exp(-sigma))
+                    if alpha < ALPHA_MIN:
+                        continue
+                    t_here = trans[p]
+                    t_next = t_here * (1.0 - alpha)
+                    if t_next <= T_MIN:
+                        done[p] = True
+                        n_done += 1
+                        continue
+                    w = alpha * t_here
+                    for k in range(n_dim):
+                        acc[p, k] += w * colors[n, k]
+                    acc_depth[p] += w * z
+                    trans[p] = t_next
+                    last[p] = idx
+                    n_pairs += 1
+            if n_done == n_inside:
+                break
+        tile_pairs[t] = n_pairs
+        for i in range(y0, y1 + 1):
+            for j in range(x0, x1 + 1):
+                p = (i - y0) * tile_size + (j - x0)
+                for k in range(n_dim):
+                    out_colors[v, i, j, k] = acc[p, k]
+                out_depths[v, i, j] = acc_depth[p]
+                out_T[v, i, j] = trans[p]
+                out_last[v, i, j] = last[p]
+
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def rasterize_backward(
+    tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
+    n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    out_T, out_last, v_colors, v_alphas, v_depths, grad_g, grad_n,
+):
+    """Back-to-front gradient pass (gsplat's algorithm), one tile per task.
+
+    v_colors [V, H, W, D], v_alphas [V, H, W], v_depths [V, H, W]: upstream gradients.
+    Adds into grad_g [threads, G, 6] (mean2d x, y, conic a, b, c, depth) and
+    grad_n [threads, N, 1 + D] (opacity, colours); each thread owns its slice.
+    """
+    n_tiles = tiles_x * tiles_y
+    n_dim = colors.shape[1]
+    n_pix = tile_size * tile_size
+    for t in prange(tile_start.shape[0] - 1):
+        if tile_start[t] == tile_start[t + 1]:
+            continue
+        tid = numba.get_thread_id()
+        v = t // n_tiles
+        tl = t - v * n_tiles
+        ty = tl // tiles_x
+        tx = tl - ty * tiles_x
+        x0 = tx * tile_size
+        y0 = ty * tile_size
+        x1 = min(x0 + tile_size, width) - 1
+        y1 = min(y0 + tile_size, height) - 1
+        trans = np.ones(n_pix, np.float64)
+        t_final = np.ones(n_pix, np.float64)
+        last = np.full(n_pix, -1, np.int64)
+        v_col = np.zeros((n_pix, n_dim), np.float64)
+        v_alp = np.zeros(n_pix, np.float64)
+        v_dep = np.zeros(n_pix, np.float64)
+        behind = np.zeros((n_pix, n_dim), np.float64)
+        behind_depth = np.zeros(n_pix, np.float64)
+        max_last = -1
+        for i in range(y0, y1 + 1):
+            for j in range(x0, x1 + 1):
+                p = (i - y0) * tile_size + (j - x0)
+                trans[p] = out_T[v, i, j]
+                t_final[p] = out_T[v, i, j]
+                last[p] = out_last[v, i, j]
+                max_last = max(max_last, last[p])
+                for k in range(n_dim):
+                    v_col[p, k] = v_colors[v, i, j, k]
+                v_alp[p] = v_alphas[v, i, j]
+                v_dep[p] = v_depths[v, i, j]
+        g_col = np.zeros(n_dim, np.float64)
+        for idx in range(max_last, tile_start[t] - 1, -1):
+            g = pair_gauss[idx]
+            n = g - v * n_gauss
+            a = np.float64(conics[g, 0])
+            b = np.float64(conics[g, 1])
+            c = np.float64(conics[g, 2])
+            mx = np.float64(means2d[g, 0])
+            my = np.float64(means2d[g, 1])
+            o = np.float64(opacities[n])
+            z = np.float64(depths[g])
+            rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            for k in range(n_dim):
+                g_col[k] = 0.0
+            g_mx = 0.0
+            g_my = 0.0
+            g_a = 0.0
+            g_b = 0.0
+            g_c = 0.0
+            g_z = 0.0
+            g_o = 0.0
+            touched = False
+            i0 = max(bounds[g, 2], y0)
+            i1 = min(bounds[g, 3], y1)
+            for i in range(i0, i1 + 1):
+                j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                row = (i - y0) * tile_size - x0
+                for j in range(j0, j1 + 1):
+                    p = row + j
+                    if idx > last[p]:
+                        continue
+                    dx = j + 0.5 - mx
+                    sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+                    if sigma < 0.0:
+                        continue
+                    vis = math.exp(-sigma)
+                    alpha_raw = o * vis
+                    alpha = min(ALPHA_MAX, alpha_raw)
+                    if alpha < ALPHA_MIN:
+                        continue
+                    touched = True
+                    ra = 1.0 / (1.0 - alpha)
+                    t_here = trans[p] * ra
+                    trans[p] = t_here
+                    fac = alpha * t_here
+                    v_alpha = 0.0
+                    for k in range(n_dim):
+                        ck = colors[n, k]
+                        vk = v_col[p, k]
+                        g_col[k] += fac * vk
+                        v_alpha += (ck * t_here - behind[p, k] * ra) * vk
+                        behind[p, k] += ck * fac
+                    vd = v_dep[p]
+                    g_z += fac * vd
+                    v_alpha += (z * t_here - behind_depth[p] * ra) * vd
+                    behind_depth[p] += z * fac
+                    v_alpha += t_final[p] * ra * v_alp[p]
+                    if alpha_raw <= ALPHA_MAX:
+                        v_sigma = -alpha_raw * v_alpha
+                        g_o += vis * v_alpha
+                        g_a += 0.5 * dx * dx * v_sigma
+                        g_b += dx * dy * v_sigma
+                        g_c += 0.5 * dy * dy * v_sigma
+                        g_mx -= v_sigma * (a * dx + b * dy)
+                        g_my -= v_sigma * (b * dx + c * dy)
+            if touched:
+                grad_g[tid, g, 0] += g_mx
+                grad_g[tid, g, 1] += g_my
+                grad_g[tid, g, 2] += g_a
+                grad_g[tid, g, 3] += g_b
+                grad_g[tid, g, 4] += g_c
+                grad_g[tid, g, 5] += g_z
+                grad_n[tid, n, 0] += g_o
+                for k in range(n_dim):
+                    grad_n[tid, n, 1 + k] += g_col[k]
