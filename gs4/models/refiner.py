@@ -1,0 +1,187 @@
+"""The Gaussian Refinement Network (GS4's second network).
+
+Input: the map Gaussians visible in the new frame together with the newly inserted ones —
+their token features f_i [N, F], centres mu_i [N, 3] and current parameters. Local-attention
+transformer layers over 3D k-nearest-neighbour neighbourhoods in world coordinates
+(:mod:`gs4.models.attention3d`) mix information between old and new Gaussians; MLP heads
+predict d_colour, d_scale (log), d_quat and d_opacity (logit) for every one of them, and a
+feature head gives the refined feature that replaces f_i.
+
+The output layers start at zero, so an untrained network is the identity: refinement can
+only learn to improve on prediction-only mapping. Class logits are carried through
+unchanged (the paper's heads do not touch semantics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from gs4.config import from_dict, to_dict
+from gs4.errors import CheckpointError, ConfigError
+from gs4.gaussians import Gaussians
+from gs4.models.attention3d import KNNAttentionLayer, knn_indices, neighbour_scale
+
+__all__ = ["RefinerConfig", "GaussianRefinementNetwork", "load_refiner", "save_refiner", "DEFAULT_CHECKPOINT"]
+
+#: The shipped checkpoint, loaded by ``load_refiner()`` without arguments.
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "checkpoints" / "refiner.pt"
+
+CHECKPOINT_KIND = "gs4-refiner"
+
+
+@dataclass
+class RefinerConfig:
+    """Settings of the Gaussian Refinement Network."""
+
+    feature_dim: int = 64  # F, must equal the predictor's token feature size
+    dim: int = 64  # width of the transformer tokens
+    heads: int = 4
+    layers: int = 2
+    knn: int = 16  # neighbourhood size (itself included)
+    mlp_ratio: float = 2.0
+    max_refinements: int = 8  # U, used only to normalise refine_count as an input
+    knn_workers: int = 2  # cKDTree query threads
+    max_delta_log_scale: float = 1.0  # |d_scale| bound (tanh), in log units
+    max_delta_color: float = 0.5  # |d_colour| bound (tanh)
+
+    def __post_init__(self) -> None:
+        for name in ("feature_dim", "dim", "heads", "layers", "knn", "max_refinements", "knn_workers"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"RefinerConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.dim % self.heads != 0:
+            raise ConfigError(f"RefinerConfig: dim {self.dim} must be divisible by heads {self.heads}")
+
+
+# Per-Gaussian input: features F + colour 3 + log-scale 3 + unit quaternion 4 + opacity
+# logit 1 + is-new 1 + refine fraction 1 + log neighbourhood scale 1.
+_EXTRA_INPUTS = 14
+_HEAD_OUT = 3 + 3 + 4 + 1  # d_colour, d_log_scale, d_quat, d_opacity_logit
+
+
+class GaussianRefinementNetwork(nn.Module):
+    """kNN local-attention transformer over Gaussians in world coordinates."""
+
+    def __init__(self, config: RefinerConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config
+        self.embed = nn.Sequential(nn.Linear(c.feature_dim + _EXTRA_INPUTS, c.dim), nn.GELU(), nn.Linear(c.dim, c.dim))
+        self.blocks = nn.ModuleList([KNNAttentionLayer(c.dim, c.heads, c.mlp_ratio) for _ in range(c.layers)])
+        self.norm = nn.LayerNorm(c.dim)
+        self.head = nn.Sequential(nn.Linear(c.dim, c.dim), nn.GELU(), nn.Linear(c.dim, _HEAD_OUT))
+        self.feature_head = nn.Linear(c.dim, c.feature_dim)
+        for last in (self.head[-1], self.feature_head):
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+
+    def deltas(self, g: Gaussians, is_new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw head outputs. g: N Gaussians; is_new: [N] bool.
+
+        Returns (deltas [N, 11]: d_colour 3, d_log_scale 3, d_quat 4, d_opacity 1;
+        d_features [N, F]).
+        """
+        n = len(g)
+        c = self.config
+        if g.feature_dim != c.feature_dim:
+            raise ConfigError(f"GaussianRefinementNetwork: Gaussians have F={g.feature_dim}, the refiner expects F={c.feature_dim}")
+        assert is_new.shape == (n,), (is_new.shape, n)
+        nbr = knn_indices(g.means, c.knn, workers=c.knn_workers)  # [N, k]
+        scale = neighbour_scale(g.means, nbr)  # [N]
+        quat = g.quats / g.quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        extra = torch.cat(
+            [
+                g.colors,
+                g.log_scales - scale.log()[:, None],
+                quat,
+                g.opacity_logits[:, None],
+                is_new.to(g.means.dtype)[:, None],
+                (g.refine_count.to(g.means.dtype) / c.max_refinements)[:, None],
+                scale.log()[:, None],
+            ],
+            dim=-1,
+        )  # [N, 14]
+        x = self.embed(torch.cat([g.features, extra], dim=-1))  # [N, D]
+        for block in self.blocks:
+            x = block(x, g.means, nbr, scale)
+        x = self.norm(x)
+        return self.head(x), self.feature_head(x)
+
+    def forward(self, g: Gaussians, is_new: torch.Tensor) -> Gaussians:
+        """Refine N Gaussians. g: N Gaussians; is_new: [N] bool (inserted this frame).
+
+        Returns N refined Gaussians (differentiable w.r.t. the network and g's float
+        fields); means, class logits, refine_count and frame_id are carried unchanged —
+        the caller increments refine_count.
+        """
+        if len(g) == 0:
+            return g
+        c = self.config
+        d, d_feat = self.deltas(g, is_new)
+        d_color, d_scale, d_quat, d_opacity = d.split([3, 3, 4, 1], dim=-1)
+        quat = g.quats / g.quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        colors = (g.colors + c.max_delta_color * torch.tanh(d_color)).clamp(0.0, 1.0)
+        return Gaussians(
+            means=g.means,
+            log_scales=g.log_scales + c.max_delta_log_scale * torch.tanh(d_scale),
+            quats=quat + d_quat,
+            opacity_logits=g.opacity_logits + d_opacity[:, 0],
+            colors=colors,
+            sem_logits=g.sem_logits,
+            features=g.features + d_feat,
+            refine_count=g.refine_count,
+            frame_id=g.frame_id,
+        )
+
+
+def save_refiner(path: str | Path, model: GaussianRefinementNetwork, extra: dict | None = None) -> None:
+    """Write a refiner checkpoint (model weights + config) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {"kind": CHECKPOINT_KIND, "config": to_dict(model.config), "model": model.state_dict()}
+    if extra:
+        state.update(extra)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load_refiner(checkpoint: str | Path | None = None, device: str | torch.device = "cpu", *, feature_dim: int | None = None) -> GaussianRefinementNetwork:
+    """Load a refiner (the shipped ``checkpoints/refiner.pt`` when ``checkpoint`` is None).
+
+    ``feature_dim``, when given, must match the checkpoint's (the predictor's F). A missing,
+    foreign or mismatching checkpoint raises :class:`CheckpointError` saying what differs.
+    The model is returned in eval mode on ``device``.
+    """
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"refiner checkpoint {path} not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a checkpoint error
+        raise CheckpointError(f"refiner checkpoint {path}: cannot read it: {exc}") from exc
+    if not isinstance(state, dict) or state.get("kind") != CHECKPOINT_KIND:
+        kind = state.get("kind") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"refiner checkpoint {path}: kind is {kind!r}, expected {CHECKPOINT_KIND!r}")
+    try:
+        config = from_dict(RefinerConfig, state["config"], source=f"{path}:config")
+    except (ConfigError, KeyError) as exc:
+        raise CheckpointError(f"refiner checkpoint {path}: bad config: {exc}") from exc
+    if feature_dim is not None and feature_dim != config.feature_dim:
+        raise CheckpointError(f"refiner checkpoint {path}: feature_dim is {config.feature_dim}, the predictor gives {feature_dim}")
+    model = GaussianRefinementNetwork(config)
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    weights = state.get("model", {})
+    missing = sorted(set(expected) - set(weights))
+    unexpected = sorted(set(weights) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(f"refiner checkpoint {path}: weights do not match the model (missing {missing[:5]}, unexpected {unexpected[:5]})")
+    for k, v in weights.items():
+        if tuple(v.shape) != expected[k]:
+            raise CheckpointError(f"refiner checkpoint {path}: {k} has shape {list(v.shape)}, the model expects {list(expected[k])}")
+    model.load_state_dict(weights)
+    return model.to(device).eval()
+
