@@ -130,7 +130,7 @@ class Sequence(abc.ABC):
             "frames": len(self),
             "native_resolution": f"{self._native_size[0]}x{self._native_size[1]}",
             "resolution": f"{self.width}x{self.height}",
-            "intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]},
+            "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
             "poses": self._has_poses,
             "labels": self._has_labels,
             "geometry": self.geometry() is not None,

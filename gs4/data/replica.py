@@ -1,0 +1,70 @@
+"""Replica in the NICE-SLAM layout: ``results/frame*.jpg``, ``results/depth*.png``, ``traj.txt``.
+
+Depth PNGs are uint16 with depth_m = value / 6553.5; ``traj.txt`` holds one row-major 4x4
+camera-to-world matrix per line. Intrinsics come from an optional ``intrinsics.txt``
+(``fx fy cx cy``), else NICE-SLAM's Replica camera (1200x680, fx = fy = 600,
+cx = 599.5, cy = 339.5).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gs4.camera import make_K
+from gs4.data.base import Sequence
+from gs4.data.frame import Frame
+from gs4.data.imageio import check_depth, check_pose, numeric_sort, read_depth_png, read_intrinsics_txt, read_rgb
+from gs4.errors import DataError
+
+REPLICA_DEPTH_SCALE = 6553.5
+REPLICA_INTRINSICS = (600.0, 600.0, 599.5, 339.5)
+
+
+class ReplicaSequence(Sequence):
+    format_name = "replica"
+
+    def __init__(self, path: Path, *, width: int | None = None, height: int | None = None) -> None:
+        self.path = Path(path)
+        res = self.path / "results"
+        self._color = numeric_sort(list(res.glob("frame*.jpg")) + list(res.glob("frame*.png")))
+        self._depth = numeric_sort(list(res.glob("depth*.png")))
+        if not self._color:
+            raise DataError(f"{res}: no frame*.jpg colour images")
+        if len(self._color) != len(self._depth):
+            raise DataError(f"{res}: {len(self._color)} colour images but {len(self._depth)} depth images; they cannot be paired")
+        traj = self.path / "traj.txt"
+        self._poses = []
+        for n, ln in enumerate(traj.read_text().splitlines(), 1):
+            if not ln.strip():
+                continue
+            try:
+                vals = [float(v) for v in ln.split()]
+            except ValueError as exc:
+                raise DataError(f"{traj}:{n}: malformed pose line (expected 16 numbers): {exc}") from exc
+            if len(vals) != 16:
+                raise DataError(f"{traj}:{n}: malformed pose line (expected 16 numbers, got {len(vals)})")
+            self._poses.append(check_pose(np.array(vals).reshape(4, 4), f"{traj}:{n}"))
+        if len(self._poses) < len(self._color):
+            raise DataError(f"{traj}: {len(self._poses)} poses for {len(self._color)} frames")
+        intr = self.path / "intrinsics.txt"
+        K = read_intrinsics_txt(intr) if intr.is_file() else make_K(*REPLICA_INTRINSICS)
+        first = read_rgb(self._color[0])
+        super().__init__(
+            name=self.path.name,
+            num_frames=len(self._color),
+            native_size=(first.shape[1], first.shape[0]),
+            native_K=K,
+            width=width,
+            height=height,
+            has_poses=True,
+            has_labels=False,
+        )
+
+    def _load(self, i: int) -> Frame:
+        rgb = read_rgb(self._color[i])
+        depth = check_depth(read_depth_png(self._depth[i], REPLICA_DEPTH_SCALE), self._depth[i])
+        if depth.shape != rgb.shape[:2]:
+            raise DataError(f"{self._depth[i]}: depth size differs from colour {self._color[i].name}")
+        return Frame(rgb=rgb, depth=depth, K=self._native_K.copy(), T_world_camera=self._poses[i], labels=None, index=i, timestamp=i / 30.0)

@@ -1,0 +1,69 @@
+from dataclasses import dataclass, field
+from typing import Literal
+
+import pytest
+
+from gs4.config import dump_config, load_config, with_overrides
+from gs4.errors import ConfigError
+
+
+@dataclass
+class Inner:
+    iters: int = 3
+    mode: Literal["fast", "slow"] = "fast"
+
+
+@dataclass
+class Outer:
+    name: str = "x"
+    lr: float = 0.1
+    inner: Inner = field(default_factory=Inner)
+    sizes: tuple[int, ...] = (1, 2)
+
+
+def test_inheritance_merges_nested_keys(tmp_path):
+    (tmp_path / "base.yaml").write_text("name: base\nlr: 0.5\ninner:\n  iters: 7\n  mode: slow\n")
+    (tmp_path / "child.yaml").write_text("base: base.yaml\ninner:\n  iters: 9\n")
+    cfg = load_config(tmp_path / "child.yaml", Outer)
+    assert cfg == Outer(name="base", lr=0.5, inner=Inner(iters=9, mode="slow"))
+
+
+def test_unknown_key_names_key_and_file(tmp_path):
+    (tmp_path / "base.yaml").write_text("inner:\n  iterz: 7\n")
+    (tmp_path / "child.yaml").write_text("base: base.yaml\n")
+    with pytest.raises(ConfigError, match=r"base\.yaml.*unknown key 'inner\.iterz'"):
+        load_config(tmp_path / "child.yaml", Outer)
+
+
+@pytest.mark.parametrize(
+    "text, pattern",
+    [
+        ("lr: fast\n", "key 'lr'.*expected a number"),
+        ("inner:\n  mode: medium\n", "key 'inner.mode'.*allowed values"),
+        ("inner:\n  iters: 2.5\n", "key 'inner.iters'.*expected an integer"),
+        ("sizes: 3\n", "key 'sizes'.*expected a list"),
+        ("- 1\n", "mapping at the top level"),
+    ],
+)
+def test_wrong_types_are_errors(tmp_path, text, pattern):
+    (tmp_path / "c.yaml").write_text(text)
+    with pytest.raises(ConfigError, match=pattern):
+        load_config(tmp_path / "c.yaml", Outer)
+
+
+def test_circular_base_and_missing_base(tmp_path):
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(ConfigError, match="circular"):
+        load_config(tmp_path / "a.yaml", Outer)
+    (tmp_path / "c.yaml").write_text("base: nowhere.yaml\n")
+    with pytest.raises(ConfigError, match="nowhere.yaml not found"):
+        load_config(tmp_path / "c.yaml", Outer)
+
+
+def test_dump_and_reload_round_trip_and_overrides(tmp_path):
+    cfg = with_overrides(Outer(), {"inner.iters": 5, "name": "y"})
+    dump_config(cfg, tmp_path / "resolved.yaml")
+    assert load_config(tmp_path / "resolved.yaml", Outer) == cfg
+    with pytest.raises(ConfigError, match="unknown key 'inner.nope'"):
+        with_overrides(cfg, {"inner.nope": 1})
