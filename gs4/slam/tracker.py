@@ -1,0 +1,707 @@
+"""Camera tracking: Open3D RGB-D odometry with keyframes, loop closure and a pose graph.
+
+The SLAM system calls :meth:`Tracker.track` once per frame, in order. Two trackers:
+
+- ``open3d`` (default): tensor RGB-D odometry (``o3d.t.pipelines.odometry``, point-to-plane
+  or hybrid, multi-scale) of every frame against the current keyframe, initialised with a
+  constant-velocity guess. A frame becomes a keyframe when it moved far enough from the
+  keyframe (translation / rotation thresholds, a maximum frame gap) or its overlap with it
+  dropped. Each new keyframe is re-registered to the previous one with more iterations
+  (the odometry edge), and to nearby earlier keyframes (by camera distance and viewing
+  angle): a candidate edge is kept when the registration finds enough correspondences
+  (``info[5, 5] / (W * H)`` of Open3D's information matrix, the fraction of pixels with a
+  correspondence) and stays near the current estimate. An accepted edge to a keyframe at
+  least ``loop_min_keyframe_gap`` keyframes back is a loop closure. The pose graph over
+  keyframes (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``) is solved
+  after every accepted loop closure and, once there are more than
+  ``pose_graph_min_keyframes`` keyframes, after every new keyframe. Non-keyframes store
+  their pose relative to their keyframe, so they follow it when it is corrected.
+- ``gt``: the dataset's poses (``frame.T_world_camera``), for ablations and trusted poses.
+
+Open3D's convention, used throughout: registering source frame s to target frame t gives
+``T_t_s`` with ``p_t = T_t_s @ p_s``; a pose-graph node holds ``T_world_node``; an edge
+(source s, target t) holds ``T_t_s``.
+
+Failures are reported, never silently accepted: a frame with too little valid depth, a
+failed or implausible registration, a pose graph that does not converge (non-finite or
+jumping poses) give ``TrackResult.ok = False`` (or, for the graph, keep the previous poses
+and say so in ``message``) with the frame index in the message; refined poses fed back
+through :meth:`Tracker.apply_refined_poses` that are not finite rigid transforms raise
+:class:`~gs4.errors.TrackingError` and change nothing.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from gs4.camera import is_rigid
+from gs4.data.frame import Frame
+from gs4.errors import ConfigError, TrackingError
+
+__all__ = [
+    "TrackerConfig",
+    "TrackResult",
+    "Tracker",
+    "Open3DTracker",
+    "GroundTruthTracker",
+    "make_tracker",
+    "pose_change",
+]
+
+
+@dataclass
+class TrackerConfig:
+    """Settings of the tracker (``tracker:`` in the system config)."""
+
+    #: ``open3d``: RGB-D odometry + keyframes + loop closure; ``gt``: the dataset's poses.
+    kind: Literal["open3d", "gt"] = "open3d"
+    #: Odometry residual: point-to-plane (depth only) or hybrid (depth + intensity).
+    method: Literal["point_to_plane", "hybrid"] = "point_to_plane"
+    #: Iterations per pyramid level, coarse to fine, for frame-to-keyframe tracking.
+    iterations: tuple[int, ...] = (10, 5, 3)
+    #: Iterations per level for keyframe-to-keyframe edges and loop-closure checks.
+    keyframe_iterations: tuple[int, ...] = (20, 10, 5)
+    #: Depth beyond this (metres) is ignored by the odometry.
+    depth_max: float = 4.0
+    #: Correspondences farther apart than this (metres) are outliers.
+    depth_outlier_trunc: float = 0.07
+    depth_huber_delta: float = 0.05
+    intensity_huber_delta: float = 0.1
+    #: A frame needs at least this fraction of pixels with valid depth to be tracked.
+    min_valid_depth_fraction: float = 0.05
+    #: Registration accepted when at least this fraction of source pixels are inliers.
+    min_fitness: float = 0.15
+    #: Largest plausible motion between consecutive frames (hand-held at 30 fps moves
+    #: 1-3 cm and 0.5-2 degrees per frame; anything beyond these is a failed registration).
+    max_translation_per_frame_m: float = 0.25
+    max_rotation_per_frame_deg: float = 30.0
+    #: A frame becomes a keyframe when it moved this far from the keyframe ...
+    keyframe_translation_m: float = 0.1
+    keyframe_rotation_deg: float = 10.0
+    #: ... or this many frames passed ...
+    keyframe_max_gap: int = 10
+    #: ... or its inlier fraction against the keyframe fell below this.
+    keyframe_min_fitness: float = 0.5
+    #: Loop-closure / nearby-keyframe candidates: camera centres within this distance ...
+    loop_search_radius_m: float = 1.0
+    #: ... and optical axes within this angle.
+    loop_max_angle_deg: float = 45.0
+    #: An accepted edge to a keyframe at least this many keyframes back is a loop closure.
+    loop_min_keyframe_gap: int = 5
+    #: Registrations tried per new keyframe against old (loop) and recent (local) keyframes.
+    loop_max_candidates: int = 2
+    local_edges: int = 1
+    #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
+    #: exceeds this.
+    edge_min_overlap: float = 0.3
+    #: A candidate edge may differ from the current estimate by at most this much.
+    loop_max_correction_m: float = 0.3
+    loop_max_correction_deg: float = 15.0
+    #: Global pose-graph optimisation after every new keyframe once there are more than
+    #: this many keyframes (and after every accepted loop closure regardless).
+    pose_graph_min_keyframes: int = 25
+    pose_graph_preference_loop_closure: float = 2.0
+    pose_graph_edge_prune_threshold: float = 0.25
+    pose_graph_max_iterations: int = 100
+    #: A solve that moves any keyframe farther than this is treated as not converged.
+    pose_graph_max_correction_m: float = 0.5
+    #: Keyframes moved less than both of these are not reported as corrected.
+    correction_report_m: float = 1e-4
+    correction_report_deg: float = 0.01
+    #: Start the trajectory at the first frame's ground-truth pose when it has one
+    #: (otherwise at the identity).
+    anchor_first_to_gt: bool = True
+    #: Open3D (TBB) worker threads.
+    num_threads: int = 2
+
+
+@dataclass
+class TrackResult:
+    """What :meth:`Tracker.track` returns for one frame.
+
+    T_world_camera [4, 4] float64 is the frame's pose (the best guess, a constant-velocity
+    prediction, when ``ok`` is False). ``corrections`` maps frame indices of keyframes moved
+    by the pose graph to their corrected ``T_world_camera`` [4, 4]; ``correction_sizes``
+    gives how much each moved (translation metres, rotation degrees).
+    """
+
+    T_world_camera: np.ndarray
+    ok: bool
+    message: str
+    is_keyframe: bool
+    corrections: dict[int, np.ndarray] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    frame_index: int = -1
+    correction_sizes: dict[int, tuple[float, float]] = field(default_factory=dict)
+    #: Accepted loop closures of this step, as (new keyframe, old keyframe) frame indices.
+    loop_closures: list[tuple[int, int]] = field(default_factory=list)
+    #: Inlier fraction of the frame's registration (1.0 for the gt tracker).
+    fitness: float = 0.0
+
+
+def pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Translation (metres) and rotation (degrees) between two poses [4, 4]."""
+    d = np.linalg.inv(T_a) @ T_b
+    cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.linalg.norm(d[:3, 3])), float(np.degrees(np.arccos(cos)))
+
+
+def _check_pose_input(index: int, T: Any) -> np.ndarray:
+    arr = np.asarray(T, dtype=np.float64)
+    if arr.shape != (4, 4) or not is_rigid(arr):
+        raise TrackingError(
+            f"frame {index}: refined T_world_camera must be a finite rigid [4, 4] transform, got "
+            f"{'shape ' + str(list(arr.shape)) if arr.shape != (4, 4) else np.array2string(arr, precision=4)}"
+        )
+    return arr
+
+
+def _orthonormalise(T: np.ndarray) -> np.ndarray:
+    """Project the rotation block back onto SO(3) (removes float drift). [4, 4] -> [4, 4]."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = T[:3, 3]
+    return out
+
+
+def _validate_config(config: TrackerConfig) -> None:
+    positive = [
+        "depth_max",
+        "depth_outlier_trunc",
+        "depth_huber_delta",
+        "intensity_huber_delta",
+        "max_translation_per_frame_m",
+        "max_rotation_per_frame_deg",
+        "keyframe_translation_m",
+        "keyframe_rotation_deg",
+        "keyframe_max_gap",
+        "loop_search_radius_m",
+        "loop_max_angle_deg",
+        "loop_max_correction_m",
+        "loop_max_correction_deg",
+        "pose_graph_max_iterations",
+        "pose_graph_max_correction_m",
+        "num_threads",
+    ]
+    for name in positive:
+        v = getattr(config, name)
+        if not v > 0:
+            raise ConfigError(f"tracker.{name}: must be positive, got {v!r}")
+    for name in ("min_valid_depth_fraction", "min_fitness", "keyframe_min_fitness", "edge_min_overlap"):
+        v = getattr(config, name)
+        if not 0.0 <= v <= 1.0:
+            raise ConfigError(f"tracker.{name}: must lie in [0, 1], got {v!r}")
+    for name in ("iterations", "keyframe_iterations"):
+        v = tuple(getattr(config, name))
+        if not v or any((not isinstance(k, int)) or k <= 0 for k in v):
+            raise ConfigError(f"tracker.{name}: must be a non-empty list of positive integers (coarse to fine), got {list(v)!r}")
+    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "pose_graph_min_keyframes"):
+        v = getattr(config, name)
+        if v < 0:
+            raise ConfigError(f"tracker.{name}: must be >= 0, got {v!r}")
+
+
+class Tracker(abc.ABC):
+    """Per-frame pose estimation with keyframes; accepts refined poses fed back."""
+
+    def __init__(self, config: TrackerConfig) -> None:
+        _validate_config(config)
+        self.config = config
+
+    @abc.abstractmethod
+    def track(self, frame: Frame) -> TrackResult:
+        """Estimate the pose of the next frame (frames come in order, one at a time)."""
+
+    @abc.abstractmethod
+    def trajectory(self) -> dict[int, np.ndarray]:
+        """Current best ``T_world_camera`` [4, 4] of every tracked frame, by frame index."""
+
+    @abc.abstractmethod
+    def apply_refined_poses(self, T_world_cameras: dict[int, np.ndarray]) -> None:
+        """Replace the poses of already tracked frames (values [4, 4]); all or nothing."""
+
+    @property
+    @abc.abstractmethod
+    def keyframe_indices(self) -> list[int]:
+        """Frame indices of the keyframes, oldest first."""
+
+    def _validate_refined(self, T_world_cameras: dict[int, np.ndarray], known: set[int]) -> dict[int, np.ndarray]:
+        checked = {}
+        for index, T in T_world_cameras.items():
+            i = int(index)
+            if i not in known:
+                raise TrackingError(f"apply_refined_poses: frame {i} has not been tracked (tracked: {len(known)} frames)")
+            checked[i] = _orthonormalise(_check_pose_input(i, T))
+        return checked
+
+
+# ---------------------------------------------------------------------------------------
+# Ground-truth poses
+# ---------------------------------------------------------------------------------------
+
+
+class GroundTruthTracker(Tracker):
+    """Uses ``frame.T_world_camera``; keyframes by the same motion thresholds as open3d."""
+
+    def __init__(self, config: TrackerConfig) -> None:
+        super().__init__(config)
+        self._poses: dict[int, np.ndarray] = {}
+        self._keyframes: list[int] = []
+        self._last_good: np.ndarray | None = None
+
+    def track(self, frame: Frame) -> TrackResult:
+        t0 = time.perf_counter()
+        i = int(frame.index)
+        if i in self._poses:
+            raise TrackingError(f"frame {i}: already tracked (frames must come in order, once each)")
+        T = frame.T_world_camera
+        fallback = self._last_good if self._last_good is not None else np.eye(4)
+        if T is None or not is_rigid(T):
+            why = "has no ground-truth pose" if T is None else "has a ground-truth pose that is not a rigid transform"
+            self._poses[i] = fallback.copy()
+            return TrackResult(
+                fallback.copy(), False, f"frame {i}: {why}; kept the last good pose", False,
+                timings={"total": time.perf_counter() - t0}, frame_index=i,
+            )
+        T = np.asarray(T, dtype=np.float64).copy()
+        is_kf = not self._keyframes
+        if not is_kf:
+            kf = self._keyframes[-1]
+            dt, dr = pose_change(self._poses[kf], T)
+            is_kf = dt > self.config.keyframe_translation_m or dr > self.config.keyframe_rotation_deg or i - kf >= self.config.keyframe_max_gap
+        self._poses[i] = T
+        self._last_good = T
+        if is_kf:
+            self._keyframes.append(i)
+        return TrackResult(T.copy(), True, f"frame {i}: ground-truth pose", is_kf, timings={"total": time.perf_counter() - t0}, frame_index=i, fitness=1.0)
+
+    def trajectory(self) -> dict[int, np.ndarray]:
+        return {i: T.copy() for i, T in self._poses.items()}
+
+    def apply_refined_poses(self, T_world_cameras: dict[int, np.ndarray]) -> None:
+        checked = self._validate_refined(T_world_cameras, set(self._poses))
+        self._poses.update(checked)
+
+    @property
+    def keyframe_indices(self) -> list[int]:
+        return list(self._keyframes)
+
+
+# ---------------------------------------------------------------------------------------
+# Open3D odometry + keyframes + loop closure + pose graph
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Keyframe:
+    frame_index: int
+    T_world_camera: np.ndarray  # [4, 4]
+    image: Any  # o3d.t.geometry.RGBDImage (depth Float32 metres; colour Float32 for hybrid)
+    depth: Any  # o3d.t.geometry.Image, the same depth
+
+
+@dataclass
+class _Edge:
+    source: int  # keyframe position (node id)
+    target: int
+    T_target_source: np.ndarray  # [4, 4]
+    information: np.ndarray  # [6, 6]
+    uncertain: bool
+
+
+@dataclass
+class _Record:
+    keyframe: int  # keyframe position the frame is attached to
+    T_keyframe_camera: np.ndarray  # [4, 4]
+    ok: bool
+
+
+@dataclass
+class _Registration:
+    T_target_source: np.ndarray  # [4, 4]
+    fitness: float
+    ok: bool
+    why: str
+
+
+class Open3DTracker(Tracker):
+    """Frame-to-keyframe RGB-D odometry with keyframe edges, loop closure and a pose graph."""
+
+    def __init__(self, config: TrackerConfig) -> None:
+        super().__init__(config)
+        import open3d as o3d
+        import open3d.core as o3c
+        import open3d.t.geometry as o3tg
+        import open3d.t.pipelines.odometry as o3od
+        from open3d.pipelines import registration as o3reg
+
+        self._o3d, self._o3c, self._o3tg, self._o3od, self._o3reg = o3d, o3c, o3tg, o3od, o3reg
+        o3d.utility.set_max_threads(int(config.num_threads))
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        self._device = o3c.Device("CPU:0")
+        self._method = o3od.Method.PointToPlane if config.method == "point_to_plane" else o3od.Method.Hybrid
+        self._params = o3od.OdometryLossParams(config.depth_outlier_trunc, config.depth_huber_delta, config.intensity_huber_delta)
+        self._criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.iterations]
+        self._kf_criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.keyframe_iterations]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a new sequence)."""
+        self._keyframes: list[_Keyframe] = []
+        self._edges: list[_Edge] = []
+        self._records: dict[int, _Record] = {}
+        self._K: np.ndarray | None = None
+        self._size: tuple[int, int] | None = None
+        self._last_good: int | None = None  # frame index
+        self._last_image: Any = None  # RGBDImage of the last good frame
+        self._velocity = np.eye(4)  # T_prev_cur of the last good step
+        self._velocity_valid = False
+        self._loop_closures: list[tuple[int, int]] = []
+        self._num_pose_graph_solves = 0
+
+    # -- public -----------------------------------------------------------------------
+    @property
+    def keyframe_indices(self) -> list[int]:
+        return [kf.frame_index for kf in self._keyframes]
+
+    @property
+    def loop_closures(self) -> list[tuple[int, int]]:
+        """Every accepted loop closure so far, (new keyframe, old keyframe) frame indices."""
+        return list(self._loop_closures)
+
+    @property
+    def num_pose_graph_solves(self) -> int:
+        return self._num_pose_graph_solves
+
+    def trajectory(self) -> dict[int, np.ndarray]:
+        return {i: self._pose_of(i) for i in self._records}
+
+    def apply_refined_poses(self, T_world_cameras: dict[int, np.ndarray]) -> None:
+        checked = self._validate_refined(T_world_cameras, set(self._records))
+        kf_pos = {kf.frame_index: p for p, kf in enumerate(self._keyframes)}
+        # Keyframes first (their non-keyframes follow them), then the other frames.
+        for i, T in checked.items():
+            if i in kf_pos:
+                self._keyframes[kf_pos[i]].T_world_camera = T
+        for i, T in checked.items():
+            if i not in kf_pos:
+                rec = self._records[i]
+                rec.T_keyframe_camera = np.linalg.inv(self._keyframes[rec.keyframe].T_world_camera) @ T
+
+    def track(self, frame: Frame) -> TrackResult:
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        i = int(frame.index)
+        if i in self._records:
+            raise TrackingError(f"frame {i}: already tracked (frames must come in order, once each)")
+        cfg = self.config
+        if self._K is None:
+            self._K = np.asarray(frame.K, dtype=np.float64)
+            self._size = (frame.width, frame.height)
+        elif (frame.width, frame.height) != self._size or not np.allclose(frame.K, self._K):
+            raise TrackingError(
+                f"frame {i}: resolution {frame.width}x{frame.height} / intrinsics differ from the first frame's "
+                f"{self._size[0]}x{self._size[1]}; the tracker needs one camera per sequence"
+            )
+
+        depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0).astype(np.float32)
+        valid = (depth > 0) & (depth <= cfg.depth_max)
+        frac = float(valid.mean())
+        if frac < cfg.min_valid_depth_fraction:
+            return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
+
+        image, depth_img = self._make_image(frame, depth)
+
+        if not self._keyframes:
+            T0 = np.eye(4)
+            if cfg.anchor_first_to_gt and frame.T_world_camera is not None and is_rigid(frame.T_world_camera):
+                T0 = _orthonormalise(np.asarray(frame.T_world_camera, dtype=np.float64))
+            self._keyframes.append(_Keyframe(i, T0, image, depth_img))
+            self._records[i] = _Record(0, np.eye(4), True)
+            self._set_last_good(i, image)
+            timings["total"] = time.perf_counter() - t_start
+            return TrackResult(T0.copy(), True, f"frame {i}: first frame, keyframe 0", True, timings=timings, frame_index=i, fitness=1.0)
+
+        # Constant-velocity prediction from the last good frame.
+        T_world_prev = self._pose_of(self._last_good)
+        T_world_pred = T_world_prev @ (self._velocity if self._velocity_valid else np.eye(4))
+        t0 = time.perf_counter()
+        kf_pos = len(self._keyframes) - 1
+        kf = self._keyframes[kf_pos]
+        reg = self._register(image, kf.image, np.linalg.inv(kf.T_world_camera) @ T_world_pred, self._criteria)
+        messages: list[str] = []
+        loops: list[tuple[int, int]] = []
+        before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
+        promoted = False
+        if not reg.ok and self._last_good != kf.frame_index and self._records[self._last_good].ok:
+            # Lost the keyframe: fall back to the previous frame and make it the keyframe.
+            reg_prev = self._register(image, self._last_image, np.linalg.inv(T_world_prev) @ T_world_pred, self._criteria)
+            if reg_prev.ok:
+                messages.append(f"registration to keyframe {kf.frame_index} failed ({reg.why}); used frame {self._last_good}, now a keyframe")
+                msgs, lp = self._add_keyframe(self._last_good, self._last_image, self._last_image.depth, timings)
+                messages.extend(msgs)
+                loops.extend(lp)
+                kf_pos = len(self._keyframes) - 1
+                kf = self._keyframes[kf_pos]
+                reg = reg_prev
+                promoted = True
+                T_world_prev = self._pose_of(self._last_good)
+        timings["odometry"] = time.perf_counter() - t0
+        if not reg.ok:
+            return self._lost(i, f"frame {i}: odometry failed against keyframe {kf.frame_index}: {reg.why}", timings, t_start, T_world_pred)
+
+        T_world_cur = kf.T_world_camera @ reg.T_target_source
+        dt, dr = pose_change(T_world_prev, T_world_cur)
+        gap = max(1, i - self._last_good)
+        if dt > cfg.max_translation_per_frame_m * gap or dr > cfg.max_rotation_per_frame_deg * gap:
+            return self._lost(
+                i,
+                f"frame {i}: implausible motion {100 * dt:.1f} cm / {dr:.1f} deg since frame {self._last_good} "
+                f"(limit {100 * cfg.max_translation_per_frame_m:.0f} cm / {cfg.max_rotation_per_frame_deg:.0f} deg per frame)",
+                timings, t_start, T_world_pred,
+            )
+        self._records[i] = _Record(kf_pos, reg.T_target_source, True)
+        head = f"frame {i}: tracked against keyframe {kf.frame_index} (fitness {reg.fitness:.2f})"
+        kdt, kdr = pose_change(kf.T_world_camera, T_world_cur)
+        make_kf = (
+            kdt > cfg.keyframe_translation_m
+            or kdr > cfg.keyframe_rotation_deg
+            or i - kf.frame_index >= cfg.keyframe_max_gap
+            or reg.fitness < cfg.keyframe_min_fitness
+        )
+        if make_kf:
+            msgs, lp = self._add_keyframe(i, image, depth_img, timings)
+            messages.extend(msgs)
+            loops.extend(lp)
+        corrections, sizes = self._corrections_since(before)
+        self._set_last_good(i, image)
+        T_out = self._pose_of(i)
+        timings["total"] = time.perf_counter() - t_start
+        if make_kf:
+            head += f", new keyframe {len(self._keyframes) - 1}"
+        if promoted:
+            head += " after promoting the previous frame"
+        return TrackResult(
+            T_out, True, "; ".join([head] + messages), make_kf, corrections, timings,
+            frame_index=i, correction_sizes=sizes, loop_closures=loops, fitness=reg.fitness,
+        )
+
+    # -- internals --------------------------------------------------------------------
+    def _pose_of(self, i: int) -> np.ndarray:
+        rec = self._records[i]
+        return self._keyframes[rec.keyframe].T_world_camera @ rec.T_keyframe_camera
+
+    def _set_last_good(self, i: int, image: Any) -> None:
+        prev = self._last_good
+        if prev is not None and i - prev == 1 and self._records[prev].ok:
+            # Both poses from the current state, so a pose-graph correction is not mistaken for motion.
+            self._velocity = np.linalg.inv(self._pose_of(prev)) @ self._pose_of(i)
+            self._velocity_valid = True
+        else:
+            self._velocity = np.eye(4)
+            self._velocity_valid = False
+        self._last_good = i
+        self._last_image = image
+
+    def _lost(self, i: int, message: str, timings: dict, t_start: float, T_guess: np.ndarray | None = None) -> TrackResult:
+        if T_guess is None:
+            T_guess = self._pose_of(self._last_good) if self._last_good is not None else np.eye(4)
+        if self._keyframes:
+            kf_pos = len(self._keyframes) - 1
+            self._records[i] = _Record(kf_pos, np.linalg.inv(self._keyframes[kf_pos].T_world_camera) @ T_guess, False)
+        # A failed first frame has no keyframe to hang on and stays out of the trajectory.
+        self._velocity_valid = False
+        timings["total"] = time.perf_counter() - t_start
+        return TrackResult(np.array(T_guess, dtype=np.float64), False, message + "; tracking lost, pose is a prediction", False, timings=timings, frame_index=i)
+
+    def _make_image(self, frame: Frame, depth: np.ndarray) -> tuple[Any, Any]:
+        o3c, o3tg = self._o3c, self._o3tg
+        depth_img = o3tg.Image(o3c.Tensor(np.ascontiguousarray(depth), device=self._device))
+        if self.config.method == "hybrid":
+            color = o3tg.Image(o3c.Tensor(np.ascontiguousarray(frame.rgb), device=self._device))
+        else:
+            # Point-to-plane reads only the depth; the colour slot holds the same image.
+            color = depth_img
+        return o3tg.RGBDImage(color, depth_img), depth_img
+
+    def _register(self, source: Any, target: Any, T_init: np.ndarray, criteria: list) -> _Registration:
+        """Register source onto target. T_init [4, 4] is T_target_source's initial guess."""
+        o3c, o3od = self._o3c, self._o3od
+        if not np.isfinite(T_init).all():
+            return _Registration(np.eye(4), 0.0, False, "non-finite initial guess")
+        try:
+            res = o3od.rgbd_odometry_multi_scale(
+                source, target, o3c.Tensor(self._K), o3c.Tensor(np.ascontiguousarray(T_init)),
+                1.0, float(self.config.depth_max), criteria, self._method, self._params,
+            )
+        except RuntimeError as exc:  # Open3D raises when no correspondence is left
+            return _Registration(np.eye(4), 0.0, False, f"Open3D odometry error: {str(exc).strip().splitlines()[-1]}")
+        T = res.transformation.numpy().astype(np.float64)
+        fitness = float(res.fitness)
+        if not np.isfinite(T).all() or not is_rigid(T, tol=1e-2):
+            return _Registration(np.eye(4), fitness, False, "non-finite or non-rigid transform")
+        T = _orthonormalise(T)
+        if fitness < self.config.min_fitness:
+            return _Registration(T, fitness, False, f"inlier fraction {fitness:.3f} < {self.config.min_fitness}")
+        return _Registration(T, fitness, True, "")
+
+    def _information(self, source_depth: Any, target_depth: Any, T_target_source: np.ndarray) -> np.ndarray:
+        o3c = self._o3c
+        info = self._o3od.compute_odometry_information_matrix(
+            source_depth, target_depth, o3c.Tensor(self._K), o3c.Tensor(np.ascontiguousarray(T_target_source)),
+            float(self.config.depth_outlier_trunc), 1.0, float(self.config.depth_max),
+        )
+        return info.numpy().astype(np.float64)
+
+    def _overlap(self, info: np.ndarray) -> float:
+        w, h = self._size
+        return float(info[5, 5]) / float(w * h)
+
+    def _corrections_since(self, before: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], dict[int, tuple[float, float]]]:
+        """Keyframes (that existed in ``before``: frame index -> [4, 4]) moved since then."""
+        cfg = self.config
+        corrections, sizes = {}, {}
+        for kf in self._keyframes:
+            T_old = before.get(kf.frame_index)
+            if T_old is None:
+                continue
+            dt, dr = pose_change(T_old, kf.T_world_camera)
+            if dt > cfg.correction_report_m or dr > cfg.correction_report_deg:
+                corrections[kf.frame_index] = kf.T_world_camera.copy()
+                sizes[kf.frame_index] = (dt, dr)
+        return corrections, sizes
+
+    def _add_keyframe(self, i: int, image: Any, depth_img: Any, timings: dict) -> tuple[list[str], list[tuple[int, int]]]:
+        cfg = self.config
+        t0 = time.perf_counter()
+        rec = self._records[i]
+        prev_pos = rec.keyframe
+        prev = self._keyframes[prev_pos]
+        T_prev_new = rec.T_keyframe_camera
+        messages: list[str] = []
+        # Odometry edge, re-registered with more iterations.
+        reg = self._register(image, prev.image, T_prev_new, self._kf_criteria)
+        if reg.ok:
+            ddt, ddr = pose_change(T_prev_new, reg.T_target_source)
+            if ddt < cfg.loop_max_correction_m and ddr < cfg.loop_max_correction_deg:
+                T_prev_new = reg.T_target_source
+        info = self._information(depth_img, prev.depth, T_prev_new)
+        new_pos = len(self._keyframes)
+        T_world_new = prev.T_world_camera @ T_prev_new
+        self._keyframes.append(_Keyframe(i, T_world_new, image, depth_img))
+        self._records[i] = _Record(new_pos, np.eye(4), True)
+        self._edges.append(_Edge(new_pos, prev_pos, T_prev_new, info, False))
+        timings["keyframe"] = timings.get("keyframe", 0.0) + time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        loops = []
+        for cand_pos in self._candidates(new_pos, prev_pos):
+            cand = self._keyframes[cand_pos]
+            T_init = np.linalg.inv(cand.T_world_camera) @ T_world_new
+            reg = self._register(image, cand.image, T_init, self._kf_criteria)
+            if not reg.ok:
+                continue
+            ddt, ddr = pose_change(T_init, reg.T_target_source)
+            if ddt > cfg.loop_max_correction_m or ddr > cfg.loop_max_correction_deg:
+                continue
+            cinfo = self._information(depth_img, cand.depth, reg.T_target_source)
+            if self._overlap(cinfo) < cfg.edge_min_overlap:
+                continue
+            self._edges.append(_Edge(new_pos, cand_pos, reg.T_target_source, cinfo, True))
+            if new_pos - cand_pos >= cfg.loop_min_keyframe_gap:
+                loops.append((i, cand.frame_index))
+        self._loop_closures.extend(loops)
+        timings["loop_closure"] = timings.get("loop_closure", 0.0) + time.perf_counter() - t0
+        if loops:
+            messages.append("loop closure with keyframe(s) " + ", ".join(str(b) for _, b in loops))
+
+        if loops or len(self._keyframes) > cfg.pose_graph_min_keyframes:
+            t0 = time.perf_counter()
+            messages.append(self._optimise_pose_graph(i))
+            timings["pose_graph"] = timings.get("pose_graph", 0.0) + time.perf_counter() - t0
+        return messages, loops
+
+    def _candidates(self, new_pos: int, prev_pos: int) -> list[int]:
+        cfg = self.config
+        new = self._keyframes[new_pos].T_world_camera
+        local, loop = [], []
+        for p, kf in enumerate(self._keyframes[:new_pos]):
+            if p == prev_pos:
+                continue
+            d = float(np.linalg.norm(kf.T_world_camera[:3, 3] - new[:3, 3]))
+            cos = float(np.clip(kf.T_world_camera[:3, 2] @ new[:3, 2], -1.0, 1.0))
+            ang = math.degrees(math.acos(cos))
+            if d > cfg.loop_search_radius_m or ang > cfg.loop_max_angle_deg:
+                continue
+            # Rank by a mix of distance and angle (1 m ~ 45 degrees).
+            score = d / cfg.loop_search_radius_m + ang / cfg.loop_max_angle_deg
+            (loop if new_pos - p >= cfg.loop_min_keyframe_gap else local).append((score, p))
+        local.sort()
+        loop.sort()
+        return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop[: cfg.loop_max_candidates]]
+
+    def _optimise_pose_graph(self, i: int) -> str:
+        """Solve the keyframe pose graph and apply it when it converged; returns a message."""
+        cfg = self.config
+        reg = self._o3reg
+        graph = reg.PoseGraph()
+        for kf in self._keyframes:
+            graph.nodes.append(reg.PoseGraphNode(kf.T_world_camera))
+        for e in self._edges:
+            graph.edges.append(reg.PoseGraphEdge(e.source, e.target, e.T_target_source, e.information, uncertain=e.uncertain))
+        criteria = reg.GlobalOptimizationConvergenceCriteria()
+        criteria.max_iteration = int(cfg.pose_graph_max_iterations)
+        option = reg.GlobalOptimizationOption(
+            max_correspondence_distance=float(cfg.depth_outlier_trunc),
+            edge_prune_threshold=float(cfg.pose_graph_edge_prune_threshold),
+            preference_loop_closure=float(cfg.pose_graph_preference_loop_closure),
+            reference_node=0,
+        )
+        try:
+            reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(), criteria, option)
+        except RuntimeError as exc:
+            return f"frame {i}: pose graph optimisation failed ({exc}); kept the previous poses"
+        return self._accept_pose_graph(i, [np.asarray(n.pose, dtype=np.float64) for n in graph.nodes])
+
+    def _accept_pose_graph(self, i: int, solved: list[np.ndarray]) -> str:
+        """Apply a solved pose graph (one [4, 4] per keyframe) if it converged, else keep the old poses."""
+        cfg = self.config
+        if len(solved) != len(self._keyframes):
+            return f"frame {i}: pose graph returned {len(solved)} poses for {len(self._keyframes)} keyframes; kept the previous poses"
+        for p, T in enumerate(solved):
+            if not is_rigid(T, tol=1e-2):
+                return f"frame {i}: pose graph did not converge (keyframe {self._keyframes[p].frame_index} got a non-finite or non-rigid pose); kept the previous poses"
+            dt, _ = pose_change(self._keyframes[p].T_world_camera, T)
+            if dt > cfg.pose_graph_max_correction_m:
+                return (
+                    f"frame {i}: pose graph did not converge (keyframe {self._keyframes[p].frame_index} would move "
+                    f"{100 * dt:.1f} cm > {100 * cfg.pose_graph_max_correction_m:.0f} cm); kept the previous poses"
+                )
+        self._num_pose_graph_solves += 1
+        moved = 0.0
+        for kf, T in zip(self._keyframes, solved):
+            T = _orthonormalise(T)
+            moved = max(moved, pose_change(kf.T_world_camera, T)[0])
+            kf.T_world_camera = T
+        return f"pose graph over {len(self._keyframes)} keyframes / {len(self._edges)} edges (largest move {100 * moved:.2f} cm)"
+
+
+def make_tracker(config: TrackerConfig) -> Tracker:
+    """The tracker named by ``config.kind``."""
+    if config.kind == "open3d":
+        return Open3DTracker(config)
+    if config.kind == "gt":
+        return GroundTruthTracker(config)
+    raise ConfigError(f"tracker.kind: unknown tracker {config.kind!r}, allowed values: 'open3d', 'gt'")
+
