@@ -114,12 +114,14 @@ def ssim(
 
 
 def depth_l1(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean absolute depth error in metres over the pixels with valid ground truth.
+    """Mean absolute depth error in metres over the pixels with valid ground truth, per image.
 
     pred, gt: [..., H, W] depths in metres (gt = 0 marks missing depth).
     mask:     [..., H, W] bool, or None; when given, only pixels where it is True count.
-    Returns a 0-dim tensor: the mean over every valid pixel of every image (NaN when no
-    pixel is valid). Differentiable w.r.t. pred. Multiply by 100 for centimetres.
+    Returns [...] (a 0-dim tensor for a single [H, W] depth map), like :func:`psnr`; an
+    image without a valid pixel gives NaN. Differentiable w.r.t. pred; as a loss take
+    ``.mean()`` of the result (or ``nanmean`` when some images may lack depth).
+    Multiply by 100 for centimetres.
     """
     check_last_dims(pred, "depth_l1: pred", 2, (None, None), "[..., H, W]")
     check_same_shape(pred, gt, "depth_l1: pred", "gt")
@@ -132,7 +134,7 @@ def depth_l1(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = N
         valid = valid & mask.bool()
     err = (pred - gt.to(pred.dtype)).abs()
     w = valid.to(err.dtype)
-    return (err * w).sum() / w.sum()
+    return (err * w).sum(dim=(-2, -1)) / w.sum(dim=(-2, -1))
 
 
 LPIPS_UNAVAILABLE = "LPIPS weights are not available offline here"

@@ -108,15 +108,23 @@ def test_depth_l1_ignores_missing_depth():
     gt[gt < 1.0] = 0.0  # missing depth
     pred = (gt + 0.05 * torch.randn(gt.shape, generator=g)).requires_grad_(True)
     ours = depth_l1(pred, gt)
+    err = np.abs(pred.detach().numpy() - gt.numpy())
     valid = gt.numpy() > 0
-    ref = np.abs(pred.detach().numpy() - gt.numpy())[valid].mean()
-    assert ours.ndim == 0 and abs(float(ours.detach()) - ref) < 1e-6
-    ours.backward()
+    ref = [err[i][valid[i]].mean() for i in range(2)]
+    assert ours.shape == (2,)
+    np.testing.assert_allclose(ours.detach().numpy(), ref, rtol=1e-6)
+    single = depth_l1(pred[1].detach(), gt[1])
+    assert single.ndim == 0 and abs(float(single) - ref[1]) < 1e-6
+    ours.mean().backward()
     assert (pred.grad[gt == 0] == 0).all() and (pred.grad[gt > 0] != 0).all()
     mask = torch.zeros_like(gt, dtype=torch.bool)
-    mask[0] = True
-    assert abs(float(depth_l1(pred.detach(), gt, mask)) - np.abs(pred.detach().numpy()[0] - gt.numpy()[0])[valid[0]].mean()) < 1e-6
-    assert math.isnan(float(depth_l1(pred.detach(), torch.zeros_like(gt))))
+    mask[:, :4] = True
+    masked = depth_l1(pred.detach(), gt, mask)
+    np.testing.assert_allclose(masked.numpy(), [err[i, :4][valid[i, :4]].mean() for i in range(2)], rtol=1e-6)
+    empty = gt.clone()
+    empty[0] = 0.0
+    out = depth_l1(pred.detach(), empty)
+    assert math.isnan(float(out[0])) and abs(float(out[1]) - ref[1]) < 1e-6
     with pytest.raises(MetricInputError, match="shape"):
         depth_l1(pred[..., None], gt)
 
