@@ -1,0 +1,1 @@
+"""The SLAM pipeline: tracker -> predictor -> mapper -> optimiser, tied by :class:`SLAMSystem`."""

@@ -1,0 +1,99 @@
+"""The whole system's configuration: one dataclass composing every module's settings.
+
+YAML files in ``static_configs/`` fill it (``base:`` inheritance, unknown keys are errors
+that name the key and file); the resolved config is written next to every run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from gs4.config import load_config, with_overrides
+from gs4.errors import ConfigError
+from gs4.slam.baseline import BaselineMapperConfig
+from gs4.slam.mapper import MapperConfig
+from gs4.slam.optimiser import OptimiserConfig
+from gs4.slam.tracker import TrackerConfig
+
+DEFAULT_CONFIG = "base.yaml"
+
+
+@dataclass
+class PredictorRunConfig:
+    #: ``learned``: the Gaussian Prediction Model; ``baseline``: one isotropic Gaussian per token.
+    kind: Literal["learned", "baseline"] = "learned"
+    #: Checkpoint path; empty = the shipped checkpoint.
+    checkpoint: str = ""
+
+
+@dataclass
+class RefinerRunConfig:
+    #: Checkpoint path; empty = the shipped checkpoint.
+    checkpoint: str = ""
+
+
+@dataclass
+class DataConfig:
+    #: Processing resolution (frames are resized; intrinsics scaled). None = native.
+    width: int | None = 320
+    height: int | None = 240
+    #: Process at most this many frames (0 = all) ...
+    frames: int = 0
+    #: ... taking every ``stride``-th frame.
+    stride: int = 1
+
+
+@dataclass
+class EvalConfig:
+    #: Evaluate rendering on every ``every``-th frame (as the paper: 5).
+    every: int = 5
+    #: Evaluate while running too (the viewer shows it; ``gs4 run`` evaluates after the run
+    #: so that FPS measures SLAM alone).
+    live: bool = True
+    #: At the end, re-render the evaluated frames with the final map and trajectory.
+    final: bool = True
+    #: Reconstruction metrics and 3D mIoU against ground-truth geometry where it exists.
+    reconstruction: bool = True
+    reconstruction_threshold_m: float = 0.07
+    reconstruction_samples: int = 200_000
+
+
+@dataclass
+class SystemConfig:
+    device: str = "cpu"
+    num_threads: int = 2
+    #: Prediction stage: 2 = H/8 tokens, 3 = H/16, 4 = H/32.
+    stage: int = 2
+    #: ``gs4``: prediction + covisibility insertion + refinement; ``baseline``: per-scene optimisation (SplaTAM style).
+    mapper: Literal["gs4", "baseline"] = "gs4"
+    refine: bool = True
+    prune: bool = True
+    semantics: bool = True
+    #: Run the few-iteration optimisation after every new keyframe too (not only after pose corrections).
+    optimise_on_keyframes: bool = True
+    predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
+    refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    mapping: MapperConfig = field(default_factory=MapperConfig)
+    optimiser: OptimiserConfig = field(default_factory=OptimiserConfig)
+    baseline: BaselineMapperConfig = field(default_factory=BaselineMapperConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        if self.stage not in (2, 3, 4):
+            raise ConfigError(f"stage: expected 2, 3 or 4, got {self.stage}")
+        if self.num_threads < 1:
+            raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
+        if self.eval.every < 1:
+            raise ConfigError(f"eval.every: expected >= 1, got {self.eval.every}")
+
+
+def load_system_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> SystemConfig:
+    """The system config from a YAML file (default ``static_configs/base.yaml``) with dotted overrides."""
+    cfg = load_config(path if path is not None else DEFAULT_CONFIG, SystemConfig)
+    if overrides:
+        cfg = with_overrides(cfg, overrides)
+    return cfg

@@ -1,0 +1,97 @@
+"""Evaluation of a SLAM run the way the paper measures it.
+
+Rendering metrics (PSNR, SSIM, LPIPS where its weights exist, depth L1, 2D mIoU) on every
+``every``-th frame, rendered from the map at the estimated pose; ATE RMSE (cm) of the
+estimated trajectory against the sequence's ground-truth / reference poses after rigid
+alignment; with ground-truth geometry, reconstruction accuracy / completion / completion
+ratio / F-score at 7 cm of the Gaussian centres (opacity >= 0.5) and 3D mIoU.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gs4.data.base import Sequence
+from gs4.data.frame import Frame
+from gs4.metrics import ate_rmse, confusion_matrix, depth_l1, lpips_or_none, match_trajectories, miou, miou_3d, psnr, reconstruction_metrics, ssim
+
+__all__ = ["evaluate_frame", "evaluate_run", "trajectory_error_cm"]
+
+
+def _frame_metrics(system, frame: Frame, T_world_camera: np.ndarray, semantics: bool) -> tuple[dict, torch.Tensor | None, tuple]:
+    view = system.render_view(T_world_camera, frame.K, frame.width, frame.height)
+    pred = torch.from_numpy(view.rgb)[None]
+    gt = torch.from_numpy(frame.rgb)[None]
+    out = {
+        "psnr": float(psnr(pred, gt)[0]),
+        "ssim": float(ssim(pred, gt)[0]),
+        "depth_l1_cm": 100.0 * float(depth_l1(torch.from_numpy(view.depth)[None], torch.from_numpy(frame.depth)[None])[0]),
+    }
+    conf = None
+    if semantics and frame.labels is not None and system.map.num_classes:
+        conf = confusion_matrix(torch.from_numpy(view.semantic), torch.from_numpy(frame.labels), system.map.num_classes)
+        out["miou_2d"] = 100.0 * miou(conf)
+    return out, conf, (pred, gt)
+
+
+def evaluate_frame(system, frame: Frame, T_world_camera: np.ndarray, *, semantics: bool = True) -> dict:
+    """PSNR, SSIM, depth L1 (cm) and, with labels, 2D mIoU (%) of the map rendered at one frame."""
+    return _frame_metrics(system, frame, T_world_camera, semantics)[0]
+
+
+def trajectory_error_cm(estimated: dict[int, np.ndarray], reference: dict[int, np.ndarray]) -> float | None:
+    """ATE RMSE in cm after rigid alignment, over the frames both trajectories know (None if < 3)."""
+    idx, est, ref = match_trajectories(estimated, reference)
+    if len(idx) < 3:
+        return None
+    return 100.0 * ate_rmse(est, ref)
+
+
+def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference: dict[int, np.ndarray], *, every: int = 5,
+                 semantics: bool = True, reconstruction: bool = True, threshold_m: float = 0.07, samples: int = 200_000) -> dict:
+    """The final metrics of a run over the processed ``frame_indices`` (the paper's protocol).
+
+    reference: ground-truth / reference T_world_camera [4, 4] by frame index (may be empty).
+    """
+    traj = system.trajectory()
+    evaluated = [i for i in frame_indices if i % every == 0 and i in traj]
+    per_frame = []
+    conf_total = None
+    lpips_vals: list[float] = []
+    lpips_note = ""
+    for i in evaluated:
+        frame = sequence[i]
+        m, conf, (pred, gt) = _frame_metrics(system, frame, traj[i], semantics)
+        value, lpips_note = lpips_or_none(pred, gt)
+        if value is not None:
+            lpips_vals.append(value)
+        m["frame"] = i
+        per_frame.append(m)
+        if conf is not None:
+            conf_total = conf if conf_total is None else conf_total + conf
+    mean = lambda key: float(np.mean([m[key] for m in per_frame])) if per_frame else None  # noqa: E731
+    result: dict = {
+        "evaluated_frames": [m["frame"] for m in per_frame],
+        "psnr": mean("psnr"),
+        "ssim": mean("ssim"),
+        "lpips": float(np.mean(lpips_vals)) if lpips_vals else None,
+        "depth_l1_cm": mean("depth_l1_cm"),
+        "miou_2d": 100.0 * miou(conf_total) if conf_total is not None else None,
+        "per_frame": per_frame,
+    }
+    if result["lpips"] is None:
+        result["lpips_note"] = lpips_note
+    result["ate_rmse_cm"] = trajectory_error_cm(traj, reference) if reference else None
+    geometry = sequence.geometry() if reconstruction else None
+    result["miou_3d"] = None
+    result["reconstruction"] = None
+    if geometry is not None and len(system.map):
+        snap = system.snapshot()
+        keep = snap.opacities >= 0.5
+        pts = snap.means[keep]
+        if len(pts):
+            result["reconstruction"] = reconstruction_metrics(pts, geometry, threshold_m, num_samples=samples)
+            if semantics and system.map.num_classes:
+                result["miou_3d"] = 100.0 * miou_3d(pts, snap.labels[keep], geometry, num_classes=system.map.num_classes, num_samples=samples)
+    return result

@@ -1,0 +1,397 @@
+"""The GS4 SLAM system: one :meth:`SLAMSystem.step` per RGB-D frame.
+
+    frame -> tracker (T_world_camera) -> predictor (new Gaussians at the current stage)
+          -> mapper (covisibility insertion, refinement, pruning)
+          -> few-iteration joint Gaussian-pose optimisation (after pose corrections /
+             new keyframes / on demand) -> poses fed back to the tracker
+
+The system owns the map; callers (the CLI loop, the viewer's worker thread) read it
+through :meth:`snapshot` and :meth:`render_view`, which return numpy copies.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gs4.camera import invert_se3, quat_to_rotmat
+from gs4.data.frame import Frame
+from gs4.errors import GS4Error, TrackingError
+from gs4.gaussians import GaussianMap
+from gs4.render import intrinsics_pixel_centre_to_corner, rasterize
+from gs4.slam.baseline import BaselineMapper
+from gs4.slam.config import SystemConfig
+from gs4.slam.mapper import Mapper
+from gs4.slam.tracker import make_tracker
+
+__all__ = ["SLAMSystem", "StepResult", "OptimiseReport", "MapSnapshot", "RenderedView"]
+
+STAGES = (2, 3, 4)
+
+
+@dataclass
+class StepResult:
+    """What one :meth:`SLAMSystem.step` did."""
+
+    frame_index: int
+    T_world_camera: np.ndarray  # [4, 4] the frame's estimated pose
+    tracking_ok: bool
+    tracker_message: str
+    is_keyframe: bool
+    corrected_frames: list[int]  # keyframes moved by loop closure / pose graph / optimisation
+    touched_frame_ids: np.ndarray  # [T] int64 creating-frame ids of Gaussians added / changed / removed
+    num_gaussians: int
+    added: int = 0
+    pruned: int = 0
+    optimised_iterations: int = 0
+    timings: dict[str, float] = field(default_factory=dict)  # tracking, prediction, mapping, optimisation, evaluation
+    eval: dict | None = None  # live evaluation on every eval.every-th frame
+
+
+@dataclass
+class OptimiseReport:
+    iterations: int
+    frames: list[int]
+    losses: list[float]
+    seconds: float
+    touched_frame_ids: np.ndarray  # [T] int64
+
+
+@dataclass
+class MapSnapshot:
+    """Numpy copies of the map for viewers and export (N Gaussians)."""
+
+    means: np.ndarray  # [N, 3] float32
+    covariances: np.ndarray  # [N, 3, 3] float32
+    rgb: np.ndarray  # [N, 3] float32 in [0, 1]
+    opacities: np.ndarray  # [N] float32
+    labels: np.ndarray  # [N] int64 argmax class
+    label_conf: np.ndarray  # [N] float32 softmax max
+    frame_id: np.ndarray  # [N] int64
+    refine_count: np.ndarray  # [N] int64
+    version: int
+
+
+@dataclass
+class RenderedView:
+    rgb: np.ndarray  # [H, W, 3] float32
+    depth: np.ndarray  # [H, W] float32 metres (0 where nothing was rendered)
+    semantic: np.ndarray  # [H, W] int64 argmax class (UNLABELLED where alpha is low)
+    alpha: np.ndarray  # [H, W] float32
+
+
+class SLAMSystem:
+    """GS4 (or the per-scene baseline) over a stream of frames of one camera."""
+
+    def __init__(self, config: SystemConfig, *, K: np.ndarray, width: int, height: int, class_names: tuple[str, ...]) -> None:
+        assert np.asarray(K).shape == (3, 3), np.asarray(K).shape
+        self.config = config
+        self.K = np.asarray(K, dtype=np.float64)
+        self.width, self.height = int(width), int(height)
+        self.class_names = tuple(class_names)
+        self.device = torch.device(config.device)
+        torch.set_num_threads(config.num_threads)
+        self._stage = config.stage
+        self.opt_iterations = config.optimiser.iterations
+        self._build()
+
+    # -- construction ------------------------------------------------------------------
+    def _build(self) -> None:
+        cfg = self.config
+        self.tracker = make_tracker(cfg.tracker)
+        self.predictor = None
+        self.refiner = None
+        num_classes = len(self.class_names)
+        feature_dim = 0
+        if cfg.mapper == "gs4":
+            if cfg.predictor.kind == "learned":
+                from gs4.models.predictor import load_predictor
+
+                self.predictor = load_predictor(cfg.predictor.checkpoint or None, device=self.device)
+                if tuple(self.predictor.config.class_names) != self.class_names:
+                    raise GS4Error(
+                        f"the predictor was trained for classes {self.predictor.config.class_names}, the data has {list(self.class_names)}"
+                    )
+                feature_dim = self.predictor.feature_dim
+                if cfg.refine:
+                    from gs4.models.refiner import load_refiner
+
+                    self.refiner = load_refiner(cfg.refiner.checkpoint or None, device=self.device, feature_dim=feature_dim)
+            else:
+                from gs4.models.baseline import BaselinePredictor
+
+                self.predictor = BaselinePredictor(num_classes=num_classes, feature_dim=0, device=self.device)
+        self.map = GaussianMap(num_classes=num_classes, feature_dim=feature_dim, device=self.device)
+        if cfg.mapper == "gs4":
+            self.mapper = Mapper(cfg.mapping, self.refiner, self.map)
+        else:
+            self.mapper = BaselineMapper(cfg.baseline, self.map)
+        #: Keyframes kept for the optimisation (frame index -> frame).
+        self._stored: dict[int, Frame] = {}
+        self._last_frame: Frame | None = None
+        self._last_T: np.ndarray | None = None
+        self.frames_processed = 0
+        self.live_eval: list[dict] = []
+        self.failures: list[str] = []
+        self.seconds = {"tracking": 0.0, "prediction": 0.0, "mapping": 0.0, "optimisation": 0.0, "evaluation": 0.0}
+        self.num_gaussians_history: list[tuple[int, int]] = []
+
+    def reset(self) -> None:
+        """Drop the map, the trajectory and every stored frame."""
+        self._build()
+
+    # -- settings that may change between steps ------------------------------------------
+    @property
+    def stage(self) -> int:
+        return self._stage
+
+    @stage.setter
+    def stage(self, value: int) -> None:
+        if value not in STAGES:
+            raise GS4Error(f"prediction stage must be one of {STAGES}, got {value}")
+        self._stage = int(value)
+
+    @property
+    def num_gaussians(self) -> int:
+        return len(self.map)
+
+    @property
+    def keyframe_indices(self) -> list[int]:
+        return list(self.tracker.keyframe_indices)
+
+    def trajectory(self) -> dict[int, np.ndarray]:
+        """The current best T_world_camera [4, 4] of every tracked frame."""
+        return self.tracker.trajectory()
+
+    # -- the step ---------------------------------------------------------------------
+    def step(self, frame: Frame) -> StepResult:
+        """Track, predict, map and (when triggered) optimise one frame."""
+        if (frame.width, frame.height) != (self.width, self.height):
+            raise GS4Error(f"frame {frame.index} is {frame.width}x{frame.height}, the system runs at {self.width}x{self.height}")
+        cfg = self.config
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        before = self.tracker.trajectory() if cfg.optimiser.move_gaussians_with_poses else {}
+        track = self.tracker.track(frame)
+        timings["tracking"] = time.perf_counter() - t0
+        self.seconds["tracking"] += timings["tracking"]
+        T = np.asarray(track.T_world_camera, dtype=np.float64)
+        if not track.ok or not np.isfinite(T).all():
+            # Keep the last good map: nothing from this frame enters it.
+            self.failures.append(f"frame {frame.index}: {track.message}")
+            self.frames_processed += 1
+            return StepResult(frame.index, T, False, track.message, False, [], np.zeros(0, np.int64), len(self.map), timings=timings)
+
+        touched: list[np.ndarray] = []
+        added = pruned = 0
+        if track.corrections and cfg.optimiser.move_gaussians_with_poses and len(self.map):
+            from gs4.slam.optimiser import apply_pose_corrections
+
+            # Gaussians follow the pose correction of the frame that created them.
+            after = self.tracker.trajectory()
+            if apply_pose_corrections(self.map, before, after):
+                touched.append(np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64))
+        if cfg.mapper == "gs4":
+            t1 = time.perf_counter()
+            predicted = self.predictor.predict(frame, stage=self._stage, T_world_camera=T)
+            if not cfg.semantics:
+                predicted.sem_logits.zero_()
+            timings["prediction"] = time.perf_counter() - t1
+            t2 = time.perf_counter()
+            update = self.mapper.integrate(frame, T, predicted, refine=cfg.refine and self.refiner is not None, prune=cfg.prune)
+            timings["mapping"] = time.perf_counter() - t2
+            added, pruned = update.added, update.pruned
+        else:
+            timings["prediction"] = 0.0
+            t2 = time.perf_counter()
+            update = self.mapper.integrate(frame, T)
+            timings["mapping"] = time.perf_counter() - t2
+            added, pruned = update.added, update.pruned
+        touched.append(update.touched_frame_ids)
+        self.seconds["prediction"] += timings["prediction"]
+        self.seconds["mapping"] += timings["mapping"]
+
+        self._last_frame, self._last_T = frame, T.copy()
+        if track.is_keyframe:
+            self._stored[frame.index] = frame
+        corrected = sorted(track.corrections)
+
+        opt_iters = 0
+        timings["optimisation"] = 0.0
+        if cfg.mapper == "gs4" and self.opt_iterations > 0 and len(self.map):
+            from gs4.slam.optimiser import needs_optimisation
+
+            trigger = needs_optimisation(track.correction_sizes, cfg.optimiser) or (cfg.optimise_on_keyframes and track.is_keyframe)
+            if trigger:
+                report = self._optimise(self.opt_iterations, track.correction_sizes, current=frame.index)
+                opt_iters = report.iterations
+                timings["optimisation"] = report.seconds
+                touched.append(report.touched_frame_ids)
+                corrected = sorted(set(corrected) | set(report.frames) - {frame.index})
+        self.seconds["optimisation"] += timings["optimisation"]
+
+        ev = None
+        if cfg.eval.live and frame.index % cfg.eval.every == 0:
+            t3 = time.perf_counter()
+            from gs4.slam.evaluation import evaluate_frame
+
+            pose = self.trajectory().get(frame.index, T)
+            ev = evaluate_frame(self, frame, pose, semantics=cfg.semantics)
+            ev["frame"] = frame.index
+            self.live_eval.append(ev)
+            timings["evaluation"] = time.perf_counter() - t3
+            self.seconds["evaluation"] += timings["evaluation"]
+
+        self.frames_processed += 1
+        self.num_gaussians_history.append((frame.index, len(self.map)))
+        ids = np.unique(np.concatenate(touched)) if touched else np.zeros(0, np.int64)
+        return StepResult(
+            frame_index=frame.index,
+            T_world_camera=self.trajectory().get(frame.index, T),
+            tracking_ok=True,
+            tracker_message=track.message,
+            is_keyframe=track.is_keyframe,
+            corrected_frames=corrected,
+            touched_frame_ids=ids.astype(np.int64),
+            num_gaussians=len(self.map),
+            added=added,
+            pruned=pruned,
+            optimised_iterations=opt_iters,
+            timings=timings,
+            eval=ev,
+        )
+
+    # -- optimisation -----------------------------------------------------------------
+    def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int) -> OptimiseReport:
+        """Top-k frames by pose change (or the latest keyframes) plus ``current``; poses fed back."""
+        from gs4.slam.optimiser import optimise, select_frames
+
+        oc = self.config.optimiser
+        traj = self.trajectory()
+        known = {i: f for i, f in self._stored.items() if i in traj}
+        if self._last_frame is not None:
+            known[self._last_frame.index] = self._last_frame
+        sizes = {i: v for i, v in correction_sizes.items() if i in known}
+        chosen = [i for i in select_frames(sizes, current, oc, [i for i in self.keyframe_indices if i in known]) if i in known]
+        if not chosen:
+            return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
+        frames = [known[i] for i in chosen]
+        Ts = np.stack([traj.get(i, self._last_T) for i in chosen])
+        t0 = time.perf_counter()
+        result = optimise(self.map, frames, Ts, iterations, oc)
+        seconds = time.perf_counter() - t0
+        if oc.optimise_poses:
+            try:
+                self.tracker.apply_refined_poses({i: np.asarray(T) for i, T in zip(chosen, result.T_world_cameras)})
+            except TrackingError as exc:
+                self.failures.append(f"pose feedback rejected: {exc}")
+        touched = torch.unique(self.map.view().frame_id).cpu().numpy() if len(self.map) else np.zeros(0, np.int64)
+        return OptimiseReport(iterations, chosen, [float(v) for v in result.losses], seconds, touched.astype(np.int64))
+
+    def optimise_now(self, iterations: int) -> OptimiseReport:
+        """Run ``iterations`` optimisation steps on the top-k stored keyframes and the last frame."""
+        if iterations < 1:
+            raise GS4Error(f"optimise_now: iterations must be >= 1, got {iterations}")
+        if not len(self.map) or self._last_frame is None:
+            return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
+        report = self._optimise(iterations, {}, current=self._last_frame.index)
+        self.seconds["optimisation"] += report.seconds
+        return report
+
+    # -- reading the map ----------------------------------------------------------------
+    def snapshot(self, frame_ids: np.ndarray | None = None) -> MapSnapshot:
+        """Numpy copies of all Gaussians, or of those created by ``frame_ids`` [T]."""
+        g = self.map.view()
+        if frame_ids is not None and len(g):
+            ids = torch.as_tensor(np.asarray(frame_ids, dtype=np.int64), device=g.means.device)
+            g = g.select(torch.isin(g.frame_id, ids))
+        with torch.no_grad():
+            R = quat_to_rotmat(g.quats)
+            S = g.scales
+            cov = (R * (S * S)[:, None, :]) @ R.transpose(-1, -2)
+            if g.num_classes and len(g):
+                prob = torch.softmax(g.sem_logits, dim=-1)
+                conf, labels = prob.max(dim=-1)
+            else:
+                conf = torch.zeros(len(g))
+                labels = torch.zeros(len(g), dtype=torch.int64)
+            return MapSnapshot(
+                means=g.means.cpu().numpy().astype(np.float32),
+                covariances=cov.cpu().numpy().astype(np.float32),
+                rgb=g.colors.clamp(0, 1).cpu().numpy().astype(np.float32),
+                opacities=g.opacities.cpu().numpy().astype(np.float32),
+                labels=labels.cpu().numpy().astype(np.int64),
+                label_conf=conf.cpu().numpy().astype(np.float32),
+                frame_id=g.frame_id.cpu().numpy().astype(np.int64),
+                refine_count=g.refine_count.cpu().numpy().astype(np.int64),
+                version=self.map.version,
+            )
+
+    @torch.no_grad()
+    def render_view(self, T_world_camera: np.ndarray, K: np.ndarray | None = None, width: int | None = None, height: int | None = None) -> RenderedView:
+        """Render RGB, depth, semantics and alpha of the map at a camera. T_world_camera [4, 4], K [3, 3]."""
+        from gs4.data.classes import UNLABELLED
+
+        K = self.K if K is None else np.asarray(K)
+        w = self.width if width is None else int(width)
+        h = self.height if height is None else int(height)
+        g = self.map.view()
+        if len(g) == 0:
+            z = np.zeros((h, w), np.float32)
+            return RenderedView(np.zeros((h, w, 3), np.float32), z, np.full((h, w), UNLABELLED, np.int64), z.copy())
+        dev = g.means.device
+        T = torch.as_tensor(np.asarray(T_world_camera), dtype=torch.float32, device=dev)
+        colors = torch.cat([g.colors, g.sem_logits], dim=-1) if g.num_classes else g.colors
+        Ks = intrinsics_pixel_centre_to_corner(torch.as_tensor(K, dtype=torch.float32, device=dev))[None]
+        out, alpha, depth = rasterize(g.means, g.quats, g.scales, g.opacities, colors, invert_se3(T)[None], Ks, w, h)
+        a = alpha[0, ..., 0]
+        d = torch.where(a > 1e-3, depth[0, ..., 0] / a.clamp_min(1e-3), torch.zeros_like(a))
+        if g.num_classes:
+            sem = out[0, ..., 3:].argmax(dim=-1)
+            sem = torch.where(a > 0.5, sem, torch.full_like(sem, UNLABELLED))
+        else:
+            sem = torch.full((h, w), UNLABELLED, dtype=torch.int64)
+        return RenderedView(
+            rgb=out[0, ..., :3].clamp(0, 1).cpu().numpy(),
+            depth=d.cpu().numpy(),
+            semantic=sem.cpu().numpy().astype(np.int64),
+            alpha=a.cpu().numpy(),
+        )
+
+    # -- persistence --------------------------------------------------------------------
+    def meta(self) -> dict:
+        from gs4.config import to_dict
+        from gs4.io import encode_trajectory
+
+        return {
+            "trajectory": encode_trajectory(self.trajectory()),
+            "frames_processed": self.frames_processed,
+            "class_names": list(self.class_names),
+            "stage": self._stage,
+            "K": self.K.tolist(),
+            "width": self.width,
+            "height": self.height,
+            "config": to_dict(self.config),
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write the map and trajectory (atomically) so a run can be resumed or exported."""
+        from gs4.io import save_map
+
+        save_map(path, self.map, self.meta())
+
+    def export_ply(self, out_dir: str | Path, name: str = "map") -> tuple[Path, Path]:
+        """Write ``{name}.ply`` (RGB) and ``{name}_semantic.ply`` (class palette) atomically."""
+        from gs4.io import write_ply
+
+        out_dir = Path(out_dir)
+        g = self.map.view().clone()
+        rgb_path = out_dir / f"{name}.ply"
+        sem_path = out_dir / f"{name}_semantic.ply"
+        write_ply(rgb_path, g)
+        write_ply(sem_path, g, semantic=True)
+        return rgb_path, sem_path

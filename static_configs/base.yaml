@@ -1,0 +1,25 @@
+# GS4 defaults: 320x240 on a 2-core CPU, stage 2, Open3D tracking, 1 optimisation iteration.
+# Every key is optional here; the full list with defaults is what `gs4 run` writes as config.yaml.
+device: cpu
+num_threads: 2
+stage: 2
+mapper: gs4
+refine: true
+prune: true
+semantics: true
+optimise_on_keyframes: true
+predictor:
+  kind: learned
+  checkpoint: ""
+refiner:
+  checkpoint: ""
+tracker:
+  kind: open3d
+optimiser:
+  iterations: 1
+  top_k: 4
+data:
+  width: 320
+  height: 240
+eval:
+  every: 5

@@ -1,0 +1,4 @@
+base: base.yaml
+data:
+  width: 640
+  height: 480
