@@ -1,0 +1,198 @@
+"""Chunk bookkeeping, splat packing and the scene sync, on a real viser server (no browser)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import viser
+
+from app.config import AppConfig
+from app.scene import (
+    ChunkIndex,
+    SceneSync,
+    colormap,
+    floor_covariances,
+    pack_rgba,
+    pack_splats,
+    palette_colours,
+)
+
+
+@pytest.fixture(scope="module")
+def server():
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def sync(server):
+    palette = (np.arange(15, dtype=np.uint8).reshape(5, 3) * 17).astype(np.uint8)
+    sc = SceneSync(server.scene, AppConfig(chunk_frames=4), palette, num_frames=12)
+    yield sc
+    sc.clear()
+
+
+def snapshot_of(system, chunks, index):
+    return system.snapshot(frame_ids=index.frame_ids_of(np.asarray(chunks)))
+
+
+def test_chunk_index_maps_frames_to_chunks_and_back():
+    idx = ChunkIndex(10)
+    assert idx.chunk_of(np.array([0, 9, 10, 25])).tolist() == [0, 0, 1, 2]
+    assert idx.chunks_of(np.array([31, 3, 5, 12, 3])).tolist() == [0, 1, 3]
+    assert idx.frame_ids_of(np.array([2])).tolist() == list(range(20, 30))
+    assert idx.chunks_of(np.zeros(0, np.int64)).size == 0
+    rng = np.random.default_rng(0)
+    fid = rng.integers(0, 95, size=1000)
+    groups = idx.split(fid)
+    assert sorted(groups) == sorted(set((fid // 10).tolist()))
+    rows = np.concatenate(list(groups.values()))
+    assert np.array_equal(np.sort(rows), np.arange(1000))
+    for c, r in groups.items():
+        assert np.all(fid[r] // 10 == c)
+    with pytest.raises(ValueError, match="chunk_frames"):
+        ChunkIndex(0)
+
+
+def test_pack_splats_matches_visers_own_buffer(server):
+    rng = np.random.default_rng(1)
+    n = 257
+    centers = rng.normal(size=(n, 3)).astype(np.float32)
+    A = rng.normal(size=(n, 3, 3)).astype(np.float32) * 0.05
+    cov = A @ A.transpose(0, 2, 1)
+    rgb = rng.random((n, 3), dtype=np.float32)
+    op = rng.random(n, dtype=np.float32)
+    words = pack_rgba(rgb, op)
+    rgba = words.view(np.uint8).reshape(n, 4)
+    handle = server.scene.add_gaussian_splats("/test_pack", centers, cov, rgba[:, :3], rgba[:, 3:4])
+    try:
+        assert np.array_equal(handle.buffer, pack_splats(centers, cov, words))
+        # And viser's float path gives the same colour bytes as pack_rgba.
+        h2 = server.scene.add_gaussian_splats("/test_pack2", centers, cov, rgb, op[:, None])
+        assert np.array_equal(h2.buffer[:, 7], words)
+        h2.remove()
+    finally:
+        handle.remove()
+
+
+def test_floor_and_colour_helpers():
+    cov = np.zeros((2, 3, 3), np.float32)
+    out = floor_covariances(cov, 0.001)
+    assert np.allclose(np.diagonal(out, axis1=1, axis2=2), 1e-6) and out[0, 0, 1] == 0
+    assert cov.max() == 0  # input untouched
+    c = colormap(np.array([0.0, 1.0, 2.0, -1.0]))
+    assert np.allclose(c[0], [68 / 255, 1 / 255, 84 / 255]) and np.allclose(c[1], [253 / 255, 231 / 255, 37 / 255])
+    assert np.allclose(c[2], c[1]) and np.allclose(c[3], c[0])
+    pal = np.array([[255, 0, 0], [0, 255, 0]], np.uint8)
+    got = palette_colours(np.array([1, 0, 255, -1]), pal)
+    assert np.allclose(got[:2], [[0, 1, 0], [1, 0, 0]]) and np.allclose(got[2:], 128 / 255)
+
+
+def test_update_sends_only_the_touched_chunks(sync, fake_factory):
+    system = fake_factory("fake:12").system
+    seq = fake_factory.made[0].sequence
+    idx = sync.chunk_index
+    for i in range(6):
+        system.step(seq[i])
+    stats = sync.update_chunks(np.array([0, 1]), snapshot_of(system, [0, 1], idx))
+    per = fake_factory.per_frame
+    assert stats.chunks_sent == 2 and stats.splats_sent == 6 * per and sync.num_splats == 6 * per
+    assert sync.chunk_ids() == [0, 1]
+    handle0 = sync._chunks[0].handle
+    buf0 = handle0.buffer.copy()
+    system.step(seq[6])  # adds to chunk 1, recolours frame 5 (chunk 1)
+    stats = sync.update_chunks(np.array([1]), snapshot_of(system, [1], idx))
+    assert stats.chunks_sent == 1 and stats.splats_sent == 3 * per
+    assert sync._chunks[0].handle is handle0 and np.array_equal(handle0.buffer, buf0)
+    assert sorted(set(sync.chunk_frame_ids(1).tolist())) == [4, 5, 6]
+    # A chunk with no Gaussians left is removed.
+    empty = system.snapshot(frame_ids=np.array([999]))
+    stats = sync.update_chunks(np.array([1]), empty)
+    assert stats.chunks_removed == 1 and sync.chunk_ids() == [0]
+    with pytest.raises(ValueError, match="not asked for"):
+        sync.update_chunks(np.array([1]), snapshot_of(system, [0], idx))
+
+
+def test_colour_modes_come_from_the_cache(sync, fake_factory):
+    system = fake_factory("fake:12").system
+    seq = fake_factory.made[0].sequence
+    for i in range(5):
+        system.step(seq[i])
+    snap = snapshot_of(system, [0, 1], sync.chunk_index)
+    sync.update_chunks(np.array([0, 1]), snap)
+    c0 = sync._chunks[0]
+    rgb_buf = c0.handle.buffer.copy()
+    stats = sync.set_colour_mode("Semantic")
+    assert stats.splats_sent == sync.num_splats
+    expect = pack_rgba(palette_colours(c0.labels, sync._palette), c0.opacities)
+    assert np.array_equal(c0.handle.buffer[:, 7], expect)
+    assert np.array_equal(c0.handle.buffer[:, :7], rgb_buf[:, :7])  # geometry untouched
+    assert set(c0.colour_words) == {"RGB", "Semantic"}
+    sync.set_colour_mode("Age")
+    ages = c0.frame_id / 11.0
+    assert np.array_equal(c0.handle.buffer[:, 7], pack_rgba(colormap(ages), c0.opacities))
+    sync.set_colour_mode("RGB")
+    assert np.array_equal(c0.handle.buffer, rgb_buf)
+    assert sync.set_colour_mode("RGB").splats_sent == 0
+    with pytest.raises(ValueError, match="colour mode"):
+        sync.set_colour_mode("Depth")
+    # New chunks arrive in the current mode.
+    sync.set_colour_mode("Opacity")
+    system.step(seq[5])
+    sync.update_chunks(np.array([1]), snapshot_of(system, [1], sync.chunk_index))
+    c1 = sync._chunks[1]
+    assert np.array_equal(c1.handle.buffer[:, 7], pack_rgba(colormap(c1.opacities), c1.opacities))
+
+
+def test_trajectory_chunks_resend_only_what_moved(sync):
+    poses = {}
+    for i in range(9):
+        T = np.eye(4)
+        T[0, 3] = 0.1 * i
+        poses[i] = T
+    assert sync.update_trajectory("estimated", poses) == 3  # frames 0-3, 4-7, 8
+    assert sorted(sync._traj_handles["estimated"]) == [0, 1]  # chunk 2 has one point (8) but 7->8 is in chunk 1
+    assert sync.update_trajectory("estimated", poses) == 0
+    moved = dict(poses)
+    moved[5] = poses[5].copy()
+    moved[5][1, 3] = 0.2
+    assert sync.update_trajectory("estimated", moved) == 1
+    moved[4] = poses[4].copy()
+    moved[4][1, 3] = 0.3
+    assert sync.update_trajectory("estimated", moved) == 2  # the segment 3->4 lives in chunk 0
+    seg = sync._traj_handles["estimated"][1].points
+    assert seg.shape == (4, 2, 3) and np.allclose(seg[0, 0], [0.4, 0.3, 0.0])
+
+
+def test_keyframes_are_added_moved_and_removed(sync):
+    sync.set_camera_model(np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]), 32, 24)
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[0, 3] = 1.0
+    thumb = np.zeros((12, 16, 3), np.uint8)
+    assert sync.update_keyframes({0: T0, 3: T1}, {0: thumb, 3: thumb}) == 2
+    assert sync.update_keyframes({0: T0, 3: T1}, {}) == 0
+    T1b = T1.copy()
+    T1b[2, 3] = 0.5
+    assert sync.update_keyframes({0: T0, 3: T1b}, {}) == 1
+    assert np.allclose(sync._keyframes[3][0].position, [1.0, 0.0, 0.5])
+    assert sync.update_keyframes({3: T1b}, {}) == 0 and sync.keyframe_ids() == [3]
+    h = sync._keyframes[3][0]
+    assert h.fov == pytest.approx(2 * np.arctan(12 / 30.0))
+
+
+def test_layers_hide_existing_and_new_nodes(sync, fake_factory):
+    system = fake_factory("fake:12").system
+    seq = fake_factory.made[0].sequence
+    system.step(seq[0])
+    sync.update_chunks(np.array([0]), snapshot_of(system, [0], sync.chunk_index))
+    sync.set_layer_visible("splats", False)
+    assert not sync._chunks[0].handle.visible
+    for i in range(1, 5):
+        system.step(seq[i])
+    sync.update_chunks(np.array([0, 1]), snapshot_of(system, [0, 1], sync.chunk_index))
+    assert not sync._chunks[1].handle.visible
+    sync.set_layer_visible("splats", True)
+    assert all(c.handle.visible for c in sync._chunks.values())
+    with pytest.raises(ValueError, match="layer"):
+        sync.set_layer_visible("mesh", True)

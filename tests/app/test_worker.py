@@ -1,0 +1,235 @@
+"""The command queue and the SLAM worker thread, driven with a stand-in system."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.config import AppConfig
+from app.scene import ChunkIndex
+from app.worker import (
+    CommandQueue,
+    Export,
+    LoadSequence,
+    Optimise,
+    Pause,
+    Play,
+    Reset,
+    SetColourMode,
+    SetStage,
+    SLAMWorker,
+    Step,
+)
+from gs4.errors import ConfigError
+
+TIMEOUT = 10.0
+
+
+def make_worker(factory, publisher, tmp_path, data="fake:12", **cfg):
+    config = AppConfig(chunk_frames=4, **cfg)
+    w = SLAMWorker(factory, publisher, config, data=data, out_dir=tmp_path / "out")
+    w.start()
+    w.wait_for(lambda s: s.activity in ("ready", "error"), TIMEOUT)
+    return w
+
+
+def test_commands_validate_their_fields():
+    assert Step(3).count == 3
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ConfigError, match="Step.count"):
+            Step(bad)
+    for bad in (1, 5, "2"):
+        with pytest.raises(ConfigError, match="SetStage.stage"):
+            SetStage(bad)
+    with pytest.raises(ConfigError, match="Optimise.iterations"):
+        Optimise(0)
+    with pytest.raises(ConfigError, match="expected one of RGB"):
+        SetColourMode("Depth")
+    with pytest.raises(ConfigError, match="LoadSequence.spec"):
+        LoadSequence("  ")
+
+
+def test_command_queue_is_fifo_and_typed():
+    q = CommandQueue()
+    q.put(Play())
+    q.put(Step(2))
+    q.put(Pause())
+    assert len(q) == 3
+    assert [q.get(0), q.get(0), q.get(0)] == [Play(), Step(2), Pause()]
+    assert q.get(0) is None
+    assert q.get(0.01) is None
+    with pytest.raises(TypeError, match="expected a Command"):
+        q.put("play")
+
+
+def test_step_advances_and_publishes(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path)
+    try:
+        w.post(Step())
+        s = w.wait_for(lambda s: s.frame == 1 and s.activity == "paused", TIMEOUT)
+        assert s.num_gaussians == fake_factory.per_frame and s.num_frames == 12
+        assert s.last_psnr == 20.0 and s.last_psnr_frame == 0
+        first = [u for u in recorder.updates if u.chunks is not None][0]
+        assert first.reset and first.session is not None and first.session.num_frames == 12
+        assert first.chunks.tolist() == [0]
+        assert len(first.snapshot.means) == fake_factory.per_frame
+        assert 0 in first.thumbnails and first.thumbnails[0].dtype == np.uint8
+        assert first.panel is not None and first.panel.rendered_rgb.shape[1] == AppConfig().panel_width
+        w.post(Step(5))
+        s = w.wait_for(lambda s: s.frame == 6 and s.activity == "paused", TIMEOUT)
+        assert s.frames_stepped == 6
+    finally:
+        w.stop()
+    assert not w.alive
+
+
+def test_every_publication_holds_exactly_the_touched_chunks(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path)
+    try:
+        w.post(Step(12))
+        w.wait_for(lambda s: s.activity == "finished", TIMEOUT)
+    finally:
+        w.stop()
+    index = ChunkIndex(4)
+    seen = set()
+    for u in recorder.updates:
+        if u.chunks is None:
+            continue
+        chunks = set(u.chunks.tolist())
+        # The snapshot holds only those chunks, and all of each of them.
+        assert set(index.chunks_of(u.snapshot.frame_id).tolist()) <= chunks
+        system = fake_factory.made[0].system
+        seen |= chunks
+        assert len(u.snapshot.frame_id) <= system.num_gaussians
+    assert seen == {0, 1, 2}
+
+
+def test_play_is_throttled_and_coalesces_chunks(fake_factory, recorder, tmp_path):
+    # A fake clock: every call advances 10 ms, so 12 steps span well under a second of
+    # "time" and the 2 updates/s cap must merge them.
+    t = [0.0]
+
+    def clock():
+        t[0] += 0.01
+        return t[0]
+
+    config = AppConfig(chunk_frames=4, scene_updates_per_s=2.0)
+    w = SLAMWorker(fake_factory, recorder, config, data="fake:12", out_dir=tmp_path, clock=clock)
+    w.start()
+    w.wait_for(lambda s: s.activity == "ready", TIMEOUT)
+    try:
+        w.post(Play())
+        s = w.wait_for(lambda s: s.activity == "finished", TIMEOUT)
+        assert s.frame == 12 and not s.playing
+    finally:
+        w.stop()
+    scene_updates = [u for u in recorder.updates if u.chunks is not None]
+    assert len(scene_updates) < 12 / 2
+    assert set(np.concatenate([u.chunks for u in scene_updates]).tolist()) == {0, 1, 2}
+    # The last one went out when playing stopped, with the last frame's chunk.
+    assert 2 in scene_updates[-1].chunks.tolist()
+
+
+def test_pause_stops_playing(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path, data="fake:100000")
+    try:
+        w.post(Play())
+        w.wait_for(lambda s: s.frame >= 2, TIMEOUT)
+        w.post(Pause())
+        s = w.wait_for(lambda s: not s.playing and s.activity == "paused", TIMEOUT)
+        frame = s.frame
+        w.post(SetStage(3))
+        s = w.wait_for(lambda s: s.stage == 3, TIMEOUT)
+        assert s.frame == frame
+        assert fake_factory.made[0].system.stage == 3
+    finally:
+        w.stop()
+
+
+def test_optimise_touches_the_map_and_counts(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path)
+    try:
+        w.post(Optimise(2))
+        s = w.wait_for(lambda s: s.error is not None, TIMEOUT)
+        assert "map is empty" in s.error
+        w.post(Step(6))
+        w.wait_for(lambda s: s.frame == 6 and s.activity == "paused", TIMEOUT)
+        n_before = len(recorder.updates)
+        w.post(Optimise(3))
+        s = w.wait_for(lambda s: s.optimise_runs == 1, TIMEOUT)
+        assert "3 iteration(s), loss 0.5000 -> 0.3000" in s.last_optimise
+        assert s.error is None
+        assert fake_factory.made[0].system.optimise_calls == [3]
+        w.wait_for(lambda s: len(recorder.updates) > n_before and recorder.updates[-1].chunks is not None, TIMEOUT)
+        after = [u for u in recorder.updates[n_before:] if u.chunks is not None][0]
+        assert after.chunks.tolist() == [0, 1]
+        assert after.trajectory is not None and after.trajectory[0][1, 3] == pytest.approx(0.01)
+    finally:
+        w.stop()
+
+
+def test_errors_are_reported_and_the_worker_survives(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path, data="fail:2")
+    try:
+        w.post(Play())
+        s = w.wait_for(lambda s: s.error is not None, TIMEOUT)
+        assert "RuntimeError: boom at frame 2" in s.error and not s.playing and s.frame == 2
+        assert recorder.updates[-1].state.error == s.error
+        w.post(Reset())
+        s = w.wait_for(lambda s: s.activity == "reset", TIMEOUT)
+        assert s.frame == 0 and s.error is None
+        w.post(LoadSequence("bad"))
+        s = w.wait_for(lambda s: s.error is not None, TIMEOUT)
+        assert "bad: no such folder" in s.error
+        # The old session stays usable after a failed load.
+        w.post(Step())
+        s = w.wait_for(lambda s: s.frame == 1 and s.error is None, TIMEOUT)
+        w.post(LoadSequence("fake:3"))
+        s = w.wait_for(lambda s: s.sequence == "fake:3" and s.activity == "ready", TIMEOUT)
+        assert s.num_frames == 3 and s.frame == 0
+        w.post(Step())
+        w.wait_for(lambda s: s.frame == 1, TIMEOUT)
+        assert [u for u in recorder.updates if u.reset][-1].session.name == "fake:3"
+    finally:
+        w.stop()
+
+
+def test_a_bad_initial_sequence_leaves_the_worker_waiting(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path, data="bad")
+    try:
+        assert w.state.error == "bad: no such folder"
+        w.post(Step())
+        s = w.wait_for(lambda s: "no sequence is loaded" in (s.error or ""), TIMEOUT)
+        w.post(LoadSequence("fake:4"))
+        w.wait_for(lambda s: s.activity == "ready" and s.num_frames == 4, TIMEOUT)
+    finally:
+        w.stop()
+
+
+def test_export_writes_under_the_output_folder_and_refuses_outside(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path)
+    try:
+        w.post(Step(2))
+        w.wait_for(lambda s: s.frame == 2 and s.activity == "paused", TIMEOUT)
+        w.post(Export("exports/scene.ply", client_id=7, download=True))
+        s = w.wait_for(lambda s: s.activity == "exported", TIMEOUT)
+        out = (tmp_path / "out").resolve()
+        assert (out / "exports" / "scene.ply").is_file() and (out / "exports" / "scene_semantic.ply").is_file()
+        result = [u.export for u in recorder.updates if u.export is not None][-1]
+        assert result.client_id == 7 and result.download and result.paths[0].name == "scene.ply"
+        w.post(Export("../escape.ply"))
+        s = w.wait_for(lambda s: s.error is not None, TIMEOUT)
+        assert "'..'" in s.error
+        assert not (tmp_path / "escape.ply").exists()
+    finally:
+        w.stop()
+
+
+def test_colour_mode_is_published(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path)
+    try:
+        w.post(SetColourMode("Semantic"))
+        w.wait_for(lambda s: s.colour_mode == "Semantic", TIMEOUT)
+        w.wait_for(lambda s: recorder.updates and recorder.updates[-1].state.colour_mode == "Semantic", TIMEOUT)
+    finally:
+        w.stop()
