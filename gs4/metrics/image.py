@@ -81,7 +81,6 @@ def ssim(
     training loss does; use it as a loss on small crops.
     Differentiable w.r.t. pred and gt.
     """
-    check_last_dims(pred, "ssim: pred", 4, (None, None, None, None), "[B, H, W, D]")
     if pred.ndim != 4:
         raise MetricInputError(f"ssim: pred must have shape [B, H, W, D], got {list(pred.shape)}")
     check_same_shape(pred, gt, "ssim: pred", "gt")

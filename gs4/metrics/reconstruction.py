@@ -24,7 +24,7 @@ __all__ = ["sample_mesh_points", "reconstruction_metrics", "miou_3d", "vote_labe
 DEFAULT_SAMPLES = 200_000
 
 
-def _as_numpy(x, name: str, *, dtype) -> np.ndarray:
+def _as_numpy(x, *, dtype) -> np.ndarray:
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     return np.asarray(x, dtype=dtype)
@@ -122,7 +122,7 @@ def vote_labels(query, points, labels, *, k: int = 5, radius: float = 0.07, num_
     """
     q = _points(query, "vote_labels: query")
     p = _points(points, "vote_labels: points")
-    lab = _as_numpy(labels, "vote_labels: labels", dtype=np.int64)
+    lab = _as_numpy(labels, dtype=np.int64)
     if lab.shape != (p.shape[0],):
         raise MetricInputError(f"vote_labels: labels must be [{p.shape[0]}] (one per point), got {list(lab.shape)}")
     if k < 1 or not radius > 0:
@@ -177,7 +177,7 @@ def miou_3d(
     the largest class id seen in either labelling.
     """
     p = _points(points, "miou_3d: points")
-    lab = _as_numpy(labels, "miou_3d: labels", dtype=np.int64)
+    lab = _as_numpy(labels, dtype=np.int64)
     if lab.shape != (p.shape[0],):
         raise MetricInputError(f"miou_3d: labels must be [{p.shape[0]}] (one per point), got {list(lab.shape)}")
     gt_pts, face = sample_mesh_points(geometry, num_samples, seed=seed)
