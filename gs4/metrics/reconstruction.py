@@ -31,7 +31,7 @@ def _as_numpy(x, *, dtype) -> np.ndarray:
 
 
 def _points(points, name: str) -> np.ndarray:
-    p = _as_numpy(points, name, dtype=np.float64)
+    p = _as_numpy(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise MetricInputError(f"{name}: expected points of shape [P, 3], got {list(p.shape)}")
     if not np.isfinite(p).all():
