@@ -180,6 +180,8 @@ class SLAMSystem:
         timings["tracking"] = time.perf_counter() - t0
         self.seconds["tracking"] += timings["tracking"]
         T = np.asarray(track.T_world_camera, dtype=np.float64)
+        if track.ok and not (frame.depth > 0).any():
+            track.ok, track.message = False, f"frame {frame.index}: no valid depth; the frame is skipped"
         if not track.ok or not np.isfinite(T).all():
             # Keep the last good map: nothing from this frame enters it.
             self.failures.append(f"frame {frame.index}: {track.message}")

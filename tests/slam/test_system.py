@@ -1,0 +1,144 @@
+"""The real pipeline on tiny real data: ICL frames at 80x60, and the gs4 run CLI."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from plyfile import PlyData
+
+from gs4.data import open_sequence
+from gs4.slam.config import load_system_config
+from gs4.slam.system import SLAMSystem
+
+W, H = 80, 60
+
+
+def _system(**overrides):
+    base = {"predictor.kind": "baseline", "tracker.kind": "gt", "data.width": W, "data.height": H, "eval.every": 2}
+    base.update(overrides)
+    cfg = load_system_config(None, base)
+    seq = open_sequence(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "icl_livingroom1_micro", width=W, height=H)
+    return SLAMSystem(cfg, K=seq.K, width=seq.width, height=seq.height, class_names=seq.class_names), seq
+
+
+def test_steps_grow_map_track_and_evaluate():
+    system, seq = _system()
+    results = [system.step(seq[i]) for i in range(6)]
+    assert all(r.tracking_ok for r in results)
+    assert results[0].added > 0 and results[0].num_gaussians == results[0].added
+    counts = [r.num_gaussians for r in results]
+    assert counts[-1] >= counts[0]
+    # covisibility: later frames of a slow walk add far fewer Gaussians than the first
+    assert max(r.added for r in results[1:]) < results[0].added
+    ev = [r.eval for r in results if r.eval is not None]
+    assert [e["frame"] for e in ev] == [0, 2, 4]
+    assert all(np.isfinite(e["psnr"]) and e["psnr"] > 12 for e in ev)
+    assert set(results[0].touched_frame_ids.tolist()) >= {0}
+    traj = system.trajectory()
+    np.testing.assert_allclose(traj[5], seq[5].T_world_camera, atol=0.02)
+
+
+def test_snapshot_render_stage_switch_and_optimise_now():
+    system, seq = _system(**{"optimiser.iterations": 0})
+    for i in range(3):
+        system.step(seq[i])
+    snap = system.snapshot()
+    n = system.num_gaussians
+    assert snap.means.shape == (n, 3) and snap.covariances.shape == (n, 3, 3) and snap.labels.shape == (n,)
+    assert np.all(np.linalg.eigvalsh(snap.covariances.astype(np.float64)) > -1e-9)
+    part = system.snapshot(frame_ids=np.array([0]))
+    assert 0 < len(part.means) <= n and np.all(part.frame_id == 0)
+    view = system.render_view(seq[1].T_world_camera)
+    assert view.rgb.shape == (H, W, 3) and view.alpha.mean() > 0.5
+    system.stage = 4
+    r = system.step(seq[3])
+    assert r.added < 100  # stage 4 tokens are 32 px: at most 3x2 here
+    with pytest.raises(Exception, match="stage"):
+        system.stage = 5
+    before = system.snapshot().means.copy()
+    rep = system.optimise_now(2)
+    assert rep.iterations == 2 and len(rep.losses) == 2 and 3 in rep.frames
+    after = system.snapshot().means
+    assert after.shape == before.shape and not np.allclose(after, before)
+
+
+def test_tracking_failure_keeps_last_good_map():
+    from dataclasses import replace
+
+    system, seq = _system()
+    system.step(seq[0])
+    n = system.num_gaussians
+    bad = replace(seq[1], depth=np.zeros((H, W), np.float32))
+    r = system.step(bad)
+    assert not r.tracking_ok and "frame 1" in " ".join(system.failures)
+    assert system.num_gaussians == n
+
+
+def test_save_and_export(tmp_path):
+    system, seq = _system()
+    for i in range(2):
+        system.step(seq[i])
+    system.save(tmp_path / "map.pt")
+    rgb, sem = system.export_ply(tmp_path)
+    ply = PlyData.read(str(rgb))
+    names = [p.name for p in ply["vertex"].properties]
+    assert names[:3] == ["x", "y", "z"] and "label" in names and len(ply["vertex"]) == system.num_gaussians
+    from gs4.io import decode_trajectory, load_map
+
+    g, meta = load_map(tmp_path / "map.pt")
+    assert len(g) == system.num_gaussians
+    traj = decode_trajectory(meta["trajectory"])
+    assert sorted(traj) == [0, 1]
+    np.testing.assert_allclose(traj[1], system.trajectory()[1])
+
+
+def _cli(args, **kw):
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    return subprocess.run([sys.executable, "-m", "gs4.cli", *args], capture_output=True, text=True, env=env, **kw)
+
+
+def test_gs4_run_writes_every_output(shared_data, tmp_path):
+    out = tmp_path / "run"
+    r = _cli(["run", "--data", str(shared_data / "icl_livingroom1_micro"), "--frames", "6", "--width", str(W), "--height", str(H),
+              "--tracker", "gt", "--predictor", "baseline", "--opt-iters", "1", "--out", str(out), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    for name in ("metrics.json", "map.ply", "map_semantic.ply", "map.pt", "trajectory.txt", "config.yaml", "psnr.png", "gaussians.png", "trajectory.png"):
+        assert (out / name).is_file(), name
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("frames", "psnr", "ssim", "lpips", "depth_l1_cm", "miou_2d", "miou_3d", "ate_rmse_cm", "num_gaussians", "fps", "seconds_per_stage"):
+        assert key in m, key
+    assert m["frames"] == 6 and m["evaluated_frames"] == [0, 5] and m["psnr"] > 12
+    assert m["lpips"] is None and m["lpips_note"]
+    assert len((out / "trajectory.txt").read_text().strip().splitlines()) == 7
+
+
+def test_gs4_run_bad_inputs_are_one_line_errors(shared_data, tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("base: base.yaml\nmapping:\n  silhouete_threshold: 0.3\n")
+    r = _cli(["run", "--data", str(shared_data / "icl_livingroom1_noisy5"), "--config", str(cfg), "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and "unknown key 'mapping.silhouete_threshold'" in r.stderr and "bad.yaml" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = _cli(["run", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and "no such folder" in r.stderr
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = _cli(["run", "--data", str(shared_data / "icl_livingroom1_noisy5"), "--out", str(blocker / "sub")])
+    assert r.returncode == 2 and "cannot be written" in r.stderr
+
+
+def test_gs4_run_stops_at_unreadable_frame_and_keeps_results(tmp_path):
+    from tests.data.test_readers import make_icl
+
+    root = make_icl(tmp_path / "seq", n=6)
+    victim = root / "image" / "00004.jpg"
+    victim.write_bytes(victim.read_bytes()[:30])
+    out = tmp_path / "run"
+    r = _cli(["run", "--data", str(root), "--tracker", "gt", "--predictor", "baseline", "--opt-iters", "0", "--out", str(out), "--quiet"])
+    assert r.returncode == 2 and "frame 4" in r.stderr and "00004.jpg" in r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 4 and m["stopped"]
+    assert (out / "map.ply").is_file()
