@@ -81,48 +81,52 @@ def pixel_bounds(means2d, conics, opacities, valid, n_gauss, width, height, boun
 
 
 @njit(cache=True)
-def bin_tiles(order, bounds, n_gauss, tile_size, tiles_x, tiles_y):
-    """Depth-ordered Gaussian lists per tile (a counting sort by tile).
+def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y):
+    """Gaussian lists per tile (a counting sort by tile, in Gaussian order).
 
-    order [V, N] int64: per view, Gaussian ids front to back; bounds [G, 4].
-    Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64 (values g),
-    where tile t's Gaussians, front to back, are pair_gauss[tile_start[t]:tile_start[t + 1]].
+    bounds [G, 4]. Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64
+    (values g): tile t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]].
     """
-    n_views = order.shape[0]
     n_tiles = tiles_x * tiles_y
     tile_start = np.zeros(n_views * n_tiles + 1, np.int64)
     for g in range(n_views * n_gauss):
         if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
             continue
-        v = g // n_gauss
-        tx0 = bounds[g, 0] // tile_size
-        tx1 = bounds[g, 1] // tile_size
-        ty0 = bounds[g, 2] // tile_size
-        ty1 = bounds[g, 3] // tile_size
-        for ty in range(ty0, ty1 + 1):
-            base = v * n_tiles + ty * tiles_x + 1
-            for tx in range(tx0, tx1 + 1):
-                tile_start[base + tx] += 1
+        base = (g // n_gauss) * n_tiles + 1
+        for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
+            for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
+                tile_start[base + ty * tiles_x + tx] += 1
     for t in range(n_views * n_tiles):
         tile_start[t + 1] += tile_start[t]
     pair_gauss = np.empty(tile_start[-1], np.int64)
     cursor = tile_start[:-1].copy()
-    for v in range(n_views):
-        for k in range(n_gauss):
-            g = v * n_gauss + order[v, k]
-            if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
-                continue
-            tx0 = bounds[g, 0] // tile_size
-            tx1 = bounds[g, 1] // tile_size
-            ty0 = bounds[g, 2] // tile_size
-            ty1 = bounds[g, 3] // tile_size
-            for ty in range(ty0, ty1 + 1):
-                base = v * n_tiles + ty * tiles_x
-                for tx in range(tx0, tx1 + 1):
-                    t = base + tx
-                    pair_gauss[cursor[t]] = g
-                    cursor[t] += 1
+    for g in range(n_views * n_gauss):
+        if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
+            continue
+        base = (g // n_gauss) * n_tiles
+        for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
+            for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
+                t = base + ty * tiles_x + tx
+                pair_gauss[cursor[t]] = g
+                cursor[t] += 1
     return tile_start, pair_gauss
+
+
+@njit(parallel=True, cache=True)
+def sort_tiles(tile_start, pair_gauss, depths):
+    """Sort each tile's list front to back by depths [G] (stable: ties keep Gaussian order)."""
+    for t in prange(tile_start.shape[0] - 1):
+        s = tile_start[t]
+        e = tile_start[t + 1]
+        if e - s < 2:
+            continue
+        seg = pair_gauss[s:e].copy()
+        keys = np.empty(e - s, np.float64)
+        for k in range(e - s):
+            keys[k] = depths[seg[k]]
+        order = np.argsort(keys, kind="mergesort")
+        for k in range(e - s):
+            pair_gauss[s + k] = seg[order[k]]
 
 
 @njit(inline="always")

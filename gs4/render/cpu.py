@@ -1,4 +1,5 @@
-"""CPU backend: torch projection + numba tile rasteriser with a hand-written backward."""
+"""CPU backend: numba EWA projection + tile rasteriser, both with hand-written backwards,
+inside one ``torch.autograd.Function``."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import numba
 import numpy as np
 import torch
 
-from gs4.render import _kernels
-from gs4.render.projection import project_gaussians
+from gs4.render import _kernels, _project_kernels
+from gs4.render.projection import EPS2D
 
 TILE_SIZE = 16
 
@@ -34,67 +35,71 @@ def _np(t: torch.Tensor) -> np.ndarray:
     return t.detach().contiguous().numpy()
 
 
-class _Binning:
-    """Per-call tile lists shared by the forward and backward kernels."""
+class _Frame:
+    """Projection and tile lists of one call, kept for the backward pass."""
 
-    def __init__(self, means2d, conics, depths, opacities, valid, n_gauss, width, height):
-        n_views = depths.shape[0]
+    def __init__(self, means, quats, scales, opacities, viewmats, Ks, width, height, near_plane, far_plane):
+        n_gauss = means.shape[0]
+        n_views = viewmats.shape[0]
+        g = n_views * n_gauss
+        dtype = means.dtype
+        self.means2d = np.empty((g, 2), dtype)
+        self.conics = np.empty((g, 3), dtype)
+        self.depths = np.empty(g, dtype)
+        self.valid = np.empty(g, np.bool_)
+        _project_kernels.project_forward(
+            means, quats, scales, viewmats, Ks, width, height, near_plane, far_plane, EPS2D,
+            self.means2d, self.conics, self.depths, self.valid,
+        )
         self.tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         self.tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
-        g = n_views * n_gauss
         self.bounds = np.empty((g, 4), np.int64)
         self.radii2 = np.empty(g, np.float64)
         _kernels.pixel_bounds(
-            means2d.reshape(g, 2), conics.reshape(g, 3), opacities, valid.reshape(g),
-            n_gauss, width, height, self.bounds, self.radii2,
+            self.means2d, self.conics, opacities, self.valid, n_gauss, width, height, self.bounds, self.radii2
         )
-        sort_key = np.where(valid, depths, np.inf)
-        order = np.argsort(sort_key, axis=1, kind="stable").astype(np.int64)
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
-            order, self.bounds, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y
+            self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y
         )
+        _kernels.sort_tiles(self.tile_start, self.pair_gauss, self.depths)
 
 
-class RasterizeProjected(torch.autograd.Function):
-    """Composite projected Gaussians; differentiable w.r.t. means2d, conics, depths,
-    opacities and colors."""
+class RasterizeCPU(torch.autograd.Function):
+    """Project and composite; differentiable w.r.t. means, quats, scales, opacities,
+    colors and viewmats (not Ks)."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, depths, opacities, colors, valid, width, height, stats):
-        # means2d [V, N, 2], conics [V, N, 3], depths [V, N], opacities [N], colors [N, D], valid [V, N]
+    def forward(ctx, means, quats, scales, opacities, colors, viewmats, Ks, width, height,
+                near_plane, far_plane, stats):
+        # means [N, 3], quats [N, 4], scales [N, 3], opacities [N], colors [N, D],
+        # viewmats [V, 4, 4], Ks [V, 3, 3]
         _set_threads()
-        n_views, n_gauss = depths.shape
-        d = colors.shape[1]
-        m2 = _np(means2d)
-        cn = _np(conics)
-        dp = _np(depths)
-        op = _np(opacities)
-        col = _np(colors)
+        arrays = [_np(t) for t in (means, quats, scales, opacities, colors, viewmats, Ks)]
+        m, q, s, o, col, vm, K = arrays
+        n_views, n_gauss, d = vm.shape[0], m.shape[0], col.shape[1]
+        frame = _Frame(m, q, s, o, vm, K, width, height, float(near_plane), float(far_plane))
         dtype = col.dtype
-        vd = _np(valid)
-        binning = _Binning(m2, cn, dp, op, vd, n_gauss, width, height)
-        g = n_views * n_gauss
         out_colors = np.empty((n_views, height, width, d), dtype)
         out_depths = np.empty((n_views, height, width), dtype)
         out_T = np.empty((n_views, height, width), np.float64)
         out_last = np.empty((n_views, height, width), np.int64)
-        tile_pairs = np.zeros(binning.tile_start.shape[0] - 1, np.int64)
+        tile_pairs = np.zeros(frame.tile_start.shape[0] - 1, np.int64)
         _kernels.rasterize_forward(
-            binning.tile_start, binning.pair_gauss, binning.bounds, binning.radii2,
-            m2.reshape(g, 2), cn.reshape(g, 3), dp.reshape(g), op, col,
-            n_gauss, width, height, TILE_SIZE, binning.tiles_x, binning.tiles_y,
+            frame.tile_start, frame.pair_gauss, frame.bounds, frame.radii2,
+            frame.means2d, frame.conics, frame.depths, o, col,
+            n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             out_colors, out_depths, out_T, out_last, tile_pairs,
         )
         if stats is not None:
             stats.append(
                 RasterStats(
-                    n_visible=int((binning.bounds[:, 1] >= binning.bounds[:, 0]).sum()),
-                    n_tile_pairs=int(binning.pair_gauss.shape[0]),
+                    n_visible=int((frame.bounds[:, 1] >= frame.bounds[:, 0]).sum()),
+                    n_tile_pairs=int(frame.pair_gauss.shape[0]),
                     n_contributing=int(tile_pairs.sum()),
                 )
             )
-        ctx.save_for_backward(means2d, conics, depths, opacities, colors)
-        ctx.binning = binning
+        ctx.arrays = arrays
+        ctx.frame = frame
         ctx.out_T = out_T
         ctx.out_last = out_last
         ctx.size = (width, height)
@@ -104,13 +109,13 @@ class RasterizeProjected(torch.autograd.Function):
     @staticmethod
     def backward(ctx, v_colors, v_alphas, v_depths):
         # v_colors [V, H, W, D], v_alphas [V, H, W, 1], v_depths [V, H, W, 1]
-        means2d, conics, depths, opacities, colors = ctx.saved_tensors
+        m, q, s, o, col, vm, K = ctx.arrays
+        frame = ctx.frame
         width, height = ctx.size
-        n_views, n_gauss = depths.shape
-        d = colors.shape[1]
+        n_views, n_gauss, d = vm.shape[0], m.shape[0], col.shape[1]
         g = n_views * n_gauss
         n_threads = _set_threads()
-        dtype = _np(colors).dtype
+        dtype = col.dtype
 
         def upstream(t, shape):
             if t is None:
@@ -122,17 +127,34 @@ class RasterizeProjected(torch.autograd.Function):
         vdp = upstream(v_depths, (n_views, height, width))
         grad_g = np.zeros((n_threads, g, _kernels.N_GRAD_G), np.float64)
         grad_n = np.zeros((n_threads, n_gauss, 1 + d), np.float64)
-        b = ctx.binning
         _kernels.rasterize_backward(
-            b.tile_start, b.pair_gauss, b.bounds, b.radii2,
-            _np(means2d).reshape(g, 2), _np(conics).reshape(g, 3), _np(depths).reshape(g),
-            _np(opacities), _np(colors),
-            n_gauss, width, height, TILE_SIZE, b.tiles_x, b.tiles_y,
+            frame.tile_start, frame.pair_gauss, frame.bounds, frame.radii2,
+            frame.means2d, frame.conics, frame.depths, o, col,
+            n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             ctx.out_T, ctx.out_last, vc, va, vdp, grad_g, grad_n,
         )
-        gg = torch.from_numpy(grad_g.sum(0).astype(dtype)).reshape(n_views, n_gauss, _kernels.N_GRAD_G)
-        gn = torch.from_numpy(grad_n.sum(0).astype(dtype))
-        return gg[..., 0:2], gg[..., 2:5], gg[..., 5], gn[:, 0], gn[:, 1:], None, None, None, None
+        gg = grad_g.sum(0) if n_threads > 1 else grad_g[0]
+        gn = grad_n.sum(0) if n_threads > 1 else grad_n[0]
+        v_means = np.empty((n_gauss, 3), np.float64)
+        v_quats = np.empty((n_gauss, 4), np.float64)
+        v_scales = np.empty((n_gauss, 3), np.float64)
+        v_view = np.zeros((n_threads, n_views, 3, 4), np.float64)
+        _project_kernels.project_backward(
+            m, q, s, vm, K, width, height, EPS2D, frame.valid,
+            gg[:, 0:2], gg[:, 2:5], gg[:, 5], v_means, v_quats, v_scales, v_view,
+        )
+        v_viewmats = np.zeros((n_views, 4, 4), np.float64)
+        v_viewmats[:, :3, :] = v_view.sum(0)
+
+        def out(a, needed):
+            return torch.from_numpy(np.ascontiguousarray(a, dtype=dtype)) if needed else None
+
+        need = ctx.needs_input_grad
+        return (
+            out(v_means, need[0]), out(v_quats, need[1]), out(v_scales, need[2]),
+            out(gn[:, 0], need[3]), out(gn[:, 1:], need[4]), out(v_viewmats, need[5]),
+            None, None, None, None, None, None,
+        )
 
 
 def rasterize_cpu(
@@ -158,9 +180,5 @@ def rasterize_cpu(
     device = means.device
     cpu = torch.device("cpu")
     args = [t.to(cpu) for t in (means, quats, scales, opacities, colors, viewmats, Ks)]
-    means_c, quats_c, scales_c, opac_c, colors_c, viewmats_c, Ks_c = args
-    means2d, conics, depths, valid = project_gaussians(
-        means_c, quats_c, scales_c, viewmats_c, Ks_c, width, height, near_plane, far_plane
-    )
-    out = RasterizeProjected.apply(means2d, conics, depths, opac_c, colors_c, valid, width, height, stats)
+    out = RasterizeCPU.apply(*args, width, height, near_plane, far_plane, stats)
     return tuple(o.to(device) for o in out)
