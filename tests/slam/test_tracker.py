@@ -1,0 +1,212 @@
+"""Tracker tests on real ICL frames: accuracy against the reference, loop closure on a
+revisit, failure reporting and refined poses fed back."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gs4.data import open_sequence
+from gs4.errors import ConfigError, TrackingError
+from gs4.metrics import ate_rmse
+from gs4.slam.tracker import GroundTruthTracker, Open3DTracker, TrackerConfig, make_tracker, pose_change
+
+W, H = 160, 120
+
+
+@pytest.fixture(scope="module")
+def icl_frames(shared_data):
+    seq = open_sequence(shared_data / "icl_livingroom1_micro", width=W, height=H)
+    return [seq[i] for i in range(30)]
+
+
+def _ate_cm(tracker, frames) -> float:
+    traj = tracker.trajectory()
+    idx = sorted(traj)
+    est = np.stack([traj[i] for i in idx])
+    ref = np.stack([frames[i].T_world_camera for i in idx])
+    return 100.0 * ate_rmse(est, ref)
+
+
+def test_open3d_tracks_icl_stretch_close_to_reference(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    results = [tracker.track(f) for f in icl_frames]
+    assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+    assert results[0].is_keyframe and results[0].frame_index == 0
+    # The first pose is anchored to the first frame's reference pose.
+    np.testing.assert_allclose(results[0].T_world_camera, icl_frames[0].T_world_camera, atol=1e-6)
+    kfs = tracker.keyframe_indices
+    assert kfs[0] == 0 and 2 <= len(kfs) < len(icl_frames)
+    assert [r.frame_index for r in results if r.is_keyframe] == kfs
+    assert sorted(tracker.trajectory()) == list(range(len(icl_frames)))
+    # A sane bound for 30 frames at 160x120 (the reference itself is good to ~1.5 cm);
+    # a broken convention (inverse, wrong composition order) gives decimetres.
+    assert _ate_cm(tracker, icl_frames) < 3.0
+    # Reported poses equal the trajectory unless a later correction moved them.
+    traj = tracker.trajectory()
+    assert np.allclose(traj[len(icl_frames) - 1], results[-1].T_world_camera)
+
+
+def test_open3d_is_not_worse_than_holding_still(icl_frames):
+    """The walk moves the camera: the identity trajectory must be far worse than tracking."""
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames:
+        tracker.track(f)
+    still = np.stack([icl_frames[0].T_world_camera] * len(icl_frames))
+    ref = np.stack([f.T_world_camera for f in icl_frames])
+    assert _ate_cm(tracker, icl_frames) < 0.5 * 100 * ate_rmse(still, ref)
+
+
+def test_revisit_closes_a_loop_and_reports_corrections(icl_frames):
+    """Walk 0..29 and back 29..0 (as new frames): returning keyframes close loops."""
+    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    tracker = make_tracker(TrackerConfig())
+    results = [tracker.track(f) for f in walk]
+    assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+    loops = [lc for r in results for lc in r.loop_closures]
+    # A keyframe of the way back closes a loop with one of the way out.
+    assert any(new >= len(icl_frames) > old for new, old in loops), loops
+    assert tracker.num_pose_graph_solves >= 1
+    assert not any("did not converge" in r.message or "failed" in r.message for r in results)
+    # Every reported correction is a keyframe pose, equal to the tracker's current estimate
+    # unless a later solve moved it again.
+    for r in results:
+        for i, T in r.corrections.items():
+            assert i in tracker.keyframe_indices
+            assert T.shape == (4, 4) and np.isfinite(T).all()
+            dt, dr = r.correction_sizes[i]
+            assert dt >= 0 and dr >= 0
+    # The return path ends where the walk started: frame 59 is frame 0's image.
+    traj = tracker.trajectory()
+    dt, dr = pose_change(traj[0], traj[len(walk) - 1])
+    assert dt < 0.02 and dr < 1.0
+    ref = {i: f.T_world_camera for i, f in enumerate(walk)}
+    est = np.stack([traj[i] for i in sorted(traj)])
+    assert 100 * ate_rmse(est, np.stack([ref[i] for i in sorted(traj)])) < 3.0
+
+
+def test_frame_without_depth_is_reported_and_tracking_recovers(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames[:5]:
+        assert tracker.track(f).ok
+    before = tracker.trajectory()
+    empty = dataclasses.replace(icl_frames[5], depth=np.zeros_like(icl_frames[5].depth))
+    r = tracker.track(empty)
+    assert not r.ok and not r.is_keyframe
+    assert "frame 5" in r.message and "valid depth" in r.message
+    assert np.isfinite(r.T_world_camera).all()
+    after = tracker.trajectory()
+    for i, T in before.items():
+        np.testing.assert_array_equal(after[i], T)
+    # The next frame with depth is tracked again.
+    r6 = tracker.track(icl_frames[6])
+    assert r6.ok, r6.message
+    assert pose_change(r6.T_world_camera, icl_frames[6].T_world_camera)[0] < 0.03
+
+
+def test_nan_depth_counts_as_missing(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    tracker.track(icl_frames[0])
+    r = tracker.track(dataclasses.replace(icl_frames[1], depth=np.full_like(icl_frames[1].depth, np.nan)))
+    assert not r.ok and "frame 1" in r.message
+
+
+def test_nan_refined_pose_is_refused_and_changes_nothing(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames[:4]:
+        tracker.track(f)
+    before = tracker.trajectory()
+    good = before[2].copy()
+    bad = np.full((4, 4), np.nan)
+    with pytest.raises(TrackingError, match="frame 3"):
+        tracker.apply_refined_poses({2: good, 3: bad})
+    with pytest.raises(TrackingError, match="frame 99"):
+        tracker.apply_refined_poses({99: good})
+    skewed = good.copy()
+    skewed[:3, :3] *= 1.5
+    with pytest.raises(TrackingError, match="frame 2"):
+        tracker.apply_refined_poses({2: skewed})
+    after = tracker.trajectory()
+    for i, T in before.items():
+        np.testing.assert_array_equal(after[i], T)
+
+
+def test_refined_poses_are_taken_and_keyframe_followers_move(icl_frames):
+    tracker = make_tracker(TrackerConfig(keyframe_max_gap=3))
+    for f in icl_frames[:8]:
+        tracker.track(f)
+    kfs = tracker.keyframe_indices
+    assert len(kfs) >= 2
+    kf = kfs[1]
+    follower = kf + 1
+    assert follower not in kfs
+    traj = tracker.trajectory()
+    shift = np.eye(4)
+    shift[:3, 3] = [0.01, -0.02, 0.005]
+    tracker.apply_refined_poses({kf: shift @ traj[kf]})
+    new = tracker.trajectory()
+    np.testing.assert_allclose(new[kf], shift @ traj[kf], atol=1e-9)
+    # The non-keyframe attached to it follows rigidly.
+    np.testing.assert_allclose(new[follower], shift @ traj[follower], atol=1e-9)
+    np.testing.assert_array_equal(new[0], traj[0])
+    # A refined non-keyframe pose is taken as is.
+    target = shift @ traj[follower]
+    target[:3, 3] += 0.003
+    tracker.apply_refined_poses({follower: target})
+    np.testing.assert_allclose(tracker.trajectory()[follower], target, atol=1e-9)
+
+
+def test_pose_graph_that_does_not_converge_keeps_previous_poses(icl_frames):
+    tracker = make_tracker(TrackerConfig(keyframe_max_gap=3))
+    assert isinstance(tracker, Open3DTracker)
+    for f in icl_frames[:10]:
+        tracker.track(f)
+    before = tracker.trajectory()
+    n = len(tracker.keyframe_indices)
+    solved = [np.eye(4) for _ in range(n)]
+    solved[1] = np.full((4, 4), np.nan)
+    msg = tracker._accept_pose_graph(9, solved)
+    assert "frame 9" in msg and "did not converge" in msg
+    far = [tracker.trajectory()[i].copy() for i in tracker.keyframe_indices]
+    far[-1][:3, 3] += 5.0
+    assert "did not converge" in tracker._accept_pose_graph(9, far)
+    after = tracker.trajectory()
+    for i, T in before.items():
+        np.testing.assert_array_equal(after[i], T)
+
+
+def test_gt_tracker_returns_dataset_poses_and_reports_missing_ones(icl_frames):
+    tracker = make_tracker(TrackerConfig(kind="gt"))
+    assert isinstance(tracker, GroundTruthTracker)
+    for f in icl_frames[:12]:
+        r = tracker.track(f)
+        assert r.ok
+        np.testing.assert_array_equal(r.T_world_camera, f.T_world_camera)
+    assert tracker.keyframe_indices[0] == 0 and len(tracker.keyframe_indices) >= 2
+    r = tracker.track(dataclasses.replace(icl_frames[12], T_world_camera=None))
+    assert not r.ok and "frame 12" in r.message
+    np.testing.assert_array_equal(r.T_world_camera, icl_frames[11].T_world_camera)
+    with pytest.raises(TrackingError, match="frame 3"):
+        tracker.apply_refined_poses({3: np.full((4, 4), np.nan)})
+
+
+def test_frames_must_come_once_and_with_one_camera(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    tracker.track(icl_frames[0])
+    with pytest.raises(TrackingError, match="frame 0"):
+        tracker.track(icl_frames[0])
+    K2 = icl_frames[1].K.copy()
+    K2[0, 0] *= 1.1
+    with pytest.raises(TrackingError, match="frame 1"):
+        tracker.track(dataclasses.replace(icl_frames[1], K=K2))
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [({"keyframe_translation_m": -0.1}, "keyframe_translation_m"), ({"min_fitness": 1.5}, "min_fitness"), ({"iterations": ()}, "iterations")],
+)
+def test_bad_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key):
+        make_tracker(TrackerConfig(**overrides))
