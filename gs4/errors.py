@@ -27,3 +27,7 @@ class TrackingError(GS4Error):
 
 class RenderInputError(GS4Error, ValueError):
     """An argument to the rasteriser has the wrong shape, dtype or non-finite values."""
+
+
+class MetricInputError(GS4Error, ValueError):
+    """An argument to a metric has the wrong shape, dtype or value."""

@@ -5,11 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gs4.errors import GS4Error
+from gs4.errors import MetricInputError
 
-
-class MetricInputError(GS4Error, ValueError):
-    """An argument to a metric has the wrong shape, dtype or value."""
+__all__ = ["MetricInputError", "as_tensor", "check_same_shape", "check_float", "check_last_dims"]
 
 
 def as_tensor(x, name: str, *, dtype: torch.dtype | None = None) -> torch.Tensor:
