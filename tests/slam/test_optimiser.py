@@ -1,0 +1,229 @@
+"""Few-iteration optimisation: loss goes down, a perturbed pose moves toward the truth,
+the pose gradient matches finite differences, Gaussian-only mode keeps poses, the map is
+written back, corrections move Gaussians with their frame, bad input is refused."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gs4.camera import backproject_depth, invert_se3, quat_to_rotmat, se3_exp
+from gs4.data import open_sequence
+from gs4.errors import ConfigError, TrackingError
+from gs4.gaussians import GaussianMap, Gaussians
+from gs4.render import intrinsics_pixel_centre_to_corner, rasterize
+from gs4.slam.optimiser import (
+    OptimiserConfig,
+    apply_pose_corrections,
+    needs_optimisation,
+    optimise,
+    render_loss,
+    select_frames,
+)
+from gs4.slam.tracker import pose_change
+
+W, H = 80, 60
+C, F = 20, 8
+
+
+def _gaussians_from_frame(frame, frame_id: int, stride: int = 1) -> Gaussians:
+    """One isotropic Gaussian per valid pixel, radius 1.5 pixel footprints."""
+    d = torch.as_tensor(frame.depth)
+    K = torch.as_tensor(frame.K)
+    pts = backproject_depth(d, K, torch.as_tensor(frame.T_world_camera))
+    valid = d > 0
+    keep = torch.zeros_like(valid)
+    keep[::stride, ::stride] = True
+    valid &= keep
+    p = pts[valid].float()
+    n = p.shape[0]
+    r = (1.5 * stride * d[valid] / K[0, 0]).float()
+    return Gaussians(
+        means=p,
+        log_scales=torch.log(r)[:, None].repeat(1, 3),
+        quats=torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1),
+        opacity_logits=torch.full((n,), 4.0),
+        colors=torch.as_tensor(frame.rgb)[valid],
+        sem_logits=torch.zeros(n, C),
+        features=torch.zeros(n, F),
+        refine_count=torch.zeros(n, dtype=torch.int64),
+        frame_id=torch.full((n,), frame_id, dtype=torch.int64),
+    )
+
+
+def _render_target(g: Gaussians, frame):
+    """The frame with rgb / depth replaced by the map's own render at the true pose."""
+    vm = invert_se3(torch.as_tensor(frame.T_world_camera)).float()[None]
+    Ks = intrinsics_pixel_centre_to_corner(torch.as_tensor(frame.K).float()[None])
+    with torch.no_grad():
+        c, _, d = rasterize(g.means, g.quats, g.scales, g.opacities, g.colors, vm, Ks, frame.width, frame.height)
+    depth = np.where(frame.depth > 0, d[0, ..., 0].numpy(), 0.0).astype(np.float32)
+    return dataclasses.replace(frame, rgb=np.clip(c[0].numpy(), 0, 1).astype(np.float32), depth=depth)
+
+
+@pytest.fixture(scope="module")
+def scene(shared_data):
+    seq = open_sequence(shared_data / "icl_livingroom1_micro", width=W, height=H)
+    frames = [seq[0], seq[8]]
+    g = Gaussians.cat([_gaussians_from_frame(f, f.index) for f in frames])
+    targets = [_render_target(g, f) for f in frames]
+    return g, targets
+
+
+def _map(g: Gaussians) -> GaussianMap:
+    m = GaussianMap(C, F)
+    m.append(g)
+    return m
+
+
+def _perturb(T: np.ndarray, xi) -> np.ndarray:
+    return (torch.as_tensor(T) @ se3_exp(torch.as_tensor(xi, dtype=torch.float64))).numpy()
+
+
+PERTURBATIONS = [
+    [0.012, -0.006, 0.004, 0.004, -0.003, 0.002],
+    [-0.005, 0.010, -0.008, -0.002, 0.005, 0.004],
+]
+
+
+@pytest.mark.parametrize("xi", PERTURBATIONS)
+def test_joint_optimisation_lowers_loss_and_moves_pose_toward_truth(scene, xi):
+    g, targets = scene
+    frame = targets[1]
+    T_bad = _perturb(frame.T_world_camera, xi)
+    m = _map(g)
+    res = optimise(m, [frame], T_bad[None], 5, OptimiserConfig())
+    assert len(res.losses) == 5
+    assert res.losses[-1] < 0.8 * res.losses[0]
+    before = pose_change(frame.T_world_camera, T_bad)
+    after = pose_change(frame.T_world_camera, res.T_world_cameras[0])
+    # Translation error shrinks and rotation error does not grow (it shrinks in total).
+    assert after[0] < before[0] - 1e-3
+    assert after[0] / 0.01 + after[1] / 0.5 < before[0] / 0.01 + before[1] / 0.5
+    assert res.num_gaussians > 0 and res.frame_indices == [frame.index]
+
+
+def test_gaussian_only_mode_keeps_poses_and_updates_the_map(scene):
+    g, targets = scene
+    T_bad = np.stack([_perturb(t.T_world_camera, PERTURBATIONS[0]) for t in targets])
+    m = _map(g)
+    res = optimise(m, targets, T_bad, 3, OptimiserConfig(), optimise_poses=False)
+    np.testing.assert_array_equal(res.T_world_cameras, T_bad)
+    assert res.losses[-1] < res.losses[0]
+    after = m.view()
+    assert len(m) == len(g)
+    assert not torch.equal(after.means, g.means) and not torch.equal(after.colors, g.colors)
+    assert after.colors.min() >= 0 and after.colors.max() <= 1
+    torch.testing.assert_close(after.quats.norm(dim=-1), torch.ones(len(g)))
+    # Semantics, features and bookkeeping are not touched.
+    torch.testing.assert_close(after.sem_logits, g.sem_logits)
+    torch.testing.assert_close(after.frame_id, g.frame_id)
+
+
+def test_gaussians_outside_every_view_are_left_alone(scene):
+    g, targets = scene
+    far = g.select(torch.arange(10)).clone()
+    far.means = far.means + torch.tensor([0.0, 0.0, -50.0])  # behind every camera
+    m = _map(Gaussians.cat([g, far]))
+    res = optimise(m, targets[:1], targets[0].T_world_camera[None], 2, OptimiserConfig())
+    assert res.num_gaussians <= len(g)
+    torch.testing.assert_close(m.view().means[len(g):], far.means)
+
+
+@pytest.mark.parametrize("backend", ["reference", "cpu"])
+def test_pose_gradient_matches_finite_differences(backend):
+    """d loss / d xi through se3_exp, the renderer and the loss, in float64, vs central differences.
+
+    Random Gaussians in front of the camera and random targets keep every residual away
+    from the L1 kink, so the loss is smooth at the scale of the differences.
+    """
+    gen = torch.Generator().manual_seed(0)
+    n, w, h = 80, 24, 18
+    means = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
+    quats = torch.randn(n, 4, generator=gen, dtype=torch.float64)
+    log_scales = torch.log(torch.rand(n, 3, generator=gen, dtype=torch.float64) * 0.1 + 0.05)
+    opacity_logits = torch.randn(n, generator=gen, dtype=torch.float64)
+    colors = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    Ks = torch.tensor([[[22.0, 0.0, 12.0], [0.0, 22.0, 9.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    vm0 = se3_exp(torch.tensor([[0.02, -0.01, 0.03, 0.01, -0.02, 0.015]], dtype=torch.float64))
+    rgb = torch.rand(1, h, w, 3, generator=gen, dtype=torch.float64) * 2.0
+    depth = torch.rand(1, h, w, generator=gen, dtype=torch.float64) * 4.0
+    depth[0, :3] = 0.0  # missing depth is ignored
+    cfg = OptimiserConfig(render_backend=backend, ssim_weight=0.2)
+
+    def loss_of(xi):
+        return render_loss(means, quats, log_scales, opacity_logits, colors, xi, vm0, Ks, rgb, depth, cfg)
+
+    xi = torch.zeros(1, 6, dtype=torch.float64, requires_grad=True)
+    loss_of(xi).backward()
+    eps = 1e-6
+    fd = torch.zeros(6, dtype=torch.float64)
+    for k in range(6):
+        e = torch.zeros(1, 6, dtype=torch.float64)
+        e[0, k] = eps
+        with torch.no_grad():
+            fd[k] = (loss_of(e) - loss_of(-e)) / (2 * eps)
+    assert xi.grad.abs().max() > 1e-3
+    torch.testing.assert_close(xi.grad[0], fd, rtol=1e-4, atol=1e-7)
+
+
+def test_apply_pose_corrections_moves_gaussians_with_their_frame(scene):
+    g, targets = scene
+    g = g.clone()
+    g.quats = torch.randn(len(g), 4, generator=torch.Generator().manual_seed(1))
+    m = _map(g)
+    f0, f1 = targets[0].index, targets[1].index
+    T0, T1 = targets[0].T_world_camera, targets[1].T_world_camera
+    D = se3_exp(torch.tensor([0.02, 0.0, -0.01, 0.0, 0.03, 0.0], dtype=torch.float64)).numpy()
+    moved = apply_pose_corrections(m, {f0: T0, f1: T1}, {f0: T0, f1: D @ T1})
+    sel = g.frame_id == f1
+    assert moved == int(sel.sum()) > 0
+    after = m.view()
+    torch.testing.assert_close(after.means[~sel], g.means[~sel])
+    torch.testing.assert_close(after.quats[~sel], g.quats[~sel])
+    # Seen from the corrected camera, the corrected frame's Gaussians are where they were
+    # seen from the old camera: same camera-frame centres and orientations.
+    vm_new = invert_se3(torch.as_tensor(D @ T1))
+    vm_old = invert_se3(torch.as_tensor(T1))
+    p_new = after.means[sel].double() @ vm_new[:3, :3].T + vm_new[:3, 3]
+    p_old = g.means[sel].double() @ vm_old[:3, :3].T + vm_old[:3, 3]
+    torch.testing.assert_close(p_new, p_old, atol=2e-6, rtol=0)
+    R_new = vm_new[:3, :3] @ quat_to_rotmat(after.quats[sel].double())
+    R_old = vm_old[:3, :3] @ quat_to_rotmat(g.quats[sel].double())
+    torch.testing.assert_close(R_new, R_old, atol=1e-5, rtol=0)
+    # No change, no move.
+    assert apply_pose_corrections(m, {f1: T1}, {f1: T1}) == 0
+    with pytest.raises(TrackingError, match=f"frame {f1}"):
+        apply_pose_corrections(m, {f1: T1}, {f1: np.full((4, 4), np.nan)})
+
+
+def test_trigger_and_frame_selection():
+    cfg = OptimiserConfig(top_k=2, trigger_translation_m=0.01, trigger_rotation_deg=0.5)
+    assert not needs_optimisation({3: (0.004, 0.1)}, cfg)
+    assert needs_optimisation({3: (0.004, 0.1), 7: (0.02, 0.0)}, cfg)
+    assert needs_optimisation({3: (0.0, 0.8)}, cfg)
+    assert not needs_optimisation({3: (1.0, 10.0)}, dataclasses.replace(cfg, iterations=0))
+    changes = {0: (0.001, 0.0), 10: (0.03, 0.1), 20: (0.002, 0.9), 30: (0.0, 0.01)}
+    assert select_frames(changes, 42, cfg) == [10, 20, 42]
+    # On demand, without corrections: the most recent keyframes plus the current frame.
+    assert select_frames({}, 42, cfg, keyframe_indices=[0, 10, 20, 30, 42]) == [20, 30, 42]
+
+
+def test_bad_input_is_refused(scene):
+    g, targets = scene
+    m = _map(g)
+    T = targets[0].T_world_camera
+    with pytest.raises(TrackingError, match="frame 0"):
+        optimise(m, targets[:1], np.full((1, 4, 4), np.nan), 1, OptimiserConfig())
+    with pytest.raises(TrackingError, match=r"\[2, 4, 4\]"):
+        optimise(m, targets, T[None], 1, OptimiserConfig())
+    with pytest.raises(ConfigError, match="iterations"):
+        optimise(m, targets[:1], T[None], -1, OptimiserConfig())
+    with pytest.raises(ConfigError, match="ssim_weight"):
+        optimise(m, targets[:1], T[None], 1, OptimiserConfig(ssim_weight=2.0))
+    torch.testing.assert_close(m.view().means, g.means)
+    res = optimise(m, targets[:1], T[None], 0, OptimiserConfig())
+    assert res.losses == [] and np.array_equal(res.T_world_cameras[0], T)
