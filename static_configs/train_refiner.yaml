@@ -7,13 +7,14 @@ seed_start: 0
 num_scenes: 12
 val_scenes: 2
 room: random
-frames_per_scene: 60
+frames_per_scene: 40
 noise: true
 width: 320
 height: 240
+supervision_downsample: 2
 stages: [2]
 schedule: [2, 4, 8]
-phase_steps: [150, 200, 250]
+phase_steps: [100, 150, 200]
 frame_gap_max: 3
 past_views: 2
 lr: 0.0005

@@ -38,12 +38,12 @@ import torch
 import torch.distributed as dist
 
 from gs4.config import dump_config, load_config, with_overrides
-from gs4.data import open_sequence
+from gs4.data import open_sequence, resize_frame
 from gs4.data.synthetic.spec import HELD_OUT_SEED_START
 from gs4.errors import ConfigError, GS4Error
 from gs4.gaussians import Gaussians
 from gs4.models.predictor import Predictor, load_predictor
-from gs4.models.refiner import GaussianRefinementNetwork, RefinerConfig, save_refiner
+from gs4.models.refiner import GaussianRefinementNetwork, RefinerConfig, load_refiner, save_refiner
 from gs4.slam.mapper import MapperConfig, insertion_mask, prune_mask, render_silhouette, visible_mask
 from gs4.train.common import (
     DistInfo,
@@ -75,6 +75,8 @@ class RefinerTrainConfig:
     #: but then the refined features, which only matter to later frames, get no gradient).
     detach_between_frames: bool = False
     predictor_checkpoint: str = "checkpoints/predictor.pt"
+    #: Start from these refiner weights (a refiner checkpoint) instead of the zero-delta init.
+    init_checkpoint: str | None = None
     #: Training scenes: synthetic seeds seed_start .. seed_start + num_scenes - 1 (all < 1_000_000).
     seed_start: int = 0
     num_scenes: int = 16
@@ -89,6 +91,9 @@ class RefinerTrainConfig:
     width: int = 160
     height: int = 120
     stages: list[int] = field(default_factory=lambda: [2])
+    #: Supervision renders at 1/this of the mapping resolution (the Gaussians are those of
+    #: width x height; only the loss images shrink, which makes a step several times cheaper).
+    supervision_downsample: int = 1
     #: Window lengths of the progressive schedule and the steps spent at each.
     schedule: list[int] = field(default_factory=lambda: [2, 4, 8])
     phase_steps: list[int] = field(default_factory=lambda: [150, 250, 400])
@@ -112,8 +117,8 @@ class RefinerTrainConfig:
             raise ConfigError(
                 f"train_refiner: seeds {self.seed_start}..{self.seed_start + self.num_scenes + self.val_scenes - 1} reach the held-out range (>= {HELD_OUT_SEED_START})"
             )
-        if min(self.schedule) < 1 or self.frame_gap_max < 1 or self.num_scenes < 1:
-            raise ConfigError("train_refiner: schedule entries, frame_gap_max and num_scenes must be >= 1")
+        if min(self.schedule) < 1 or self.frame_gap_max < 1 or self.num_scenes < 1 or self.supervision_downsample < 1:
+            raise ConfigError("train_refiner: schedule entries, frame_gap_max, num_scenes and supervision_downsample must be >= 1")
         if (max(self.schedule) - 1) * self.frame_gap_max >= self.frames_per_scene:
             raise ConfigError(
                 f"train_refiner: a window of {max(self.schedule)} frames {self.frame_gap_max} apart does not fit in {self.frames_per_scene} frames"
@@ -135,13 +140,20 @@ class RefinerTrainConfig:
 
 @dataclass
 class CachedFrame:
-    """One training frame with its predictions: rgb [H, W, 3]; depth [H, W]; labels [H, W]
-    int64 or None; K [3, 3]; T_world_camera [4, 4]; predicted {stage: Gaussians}."""
+    """One training frame with its predictions.
 
-    rgb: torch.Tensor
+    depth [H, W] and K [3, 3] at the mapping resolution (covisibility and visibility use
+    them); the supervision images at the (possibly smaller) loss resolution h x w:
+    sup_rgb [h, w, 3], sup_depth [h, w], sup_labels [h, w] int64 or None, sup_K [3, 3];
+    T_world_camera [4, 4]; predicted {stage: Gaussians}.
+    """
+
     depth: torch.Tensor
-    labels: torch.Tensor | None
     K: torch.Tensor
+    sup_rgb: torch.Tensor
+    sup_depth: torch.Tensor
+    sup_labels: torch.Tensor | None
+    sup_K: torch.Tensor
     T_world_camera: torch.Tensor
     index: int
     predicted: dict[int, Gaussians]
@@ -156,12 +168,16 @@ def load_scene(spec: str, predictor: Predictor, config: RefinerTrainConfig, devi
         if f.T_world_camera is None:
             raise GS4Error(f"{spec}: frame {i} has no pose; the refiner trains on posed sequences")
         pred = {s: predictor.predict(f, stage=s, T_world_camera=f.T_world_camera).to(device) for s in config.stages}
+        d = config.supervision_downsample
+        sup = resize_frame(f, max(1, f.width // d), max(1, f.height // d))
         frames.append(
             CachedFrame(
-                rgb=torch.as_tensor(f.rgb, device=device),
                 depth=torch.as_tensor(f.depth, device=device),
-                labels=None if f.labels is None else torch.as_tensor(f.labels, device=device),
                 K=torch.as_tensor(f.K, dtype=torch.float32, device=device),
+                sup_rgb=torch.as_tensor(sup.rgb, device=device),
+                sup_depth=torch.as_tensor(sup.depth, device=device),
+                sup_labels=None if sup.labels is None else torch.as_tensor(sup.labels, device=device),
+                sup_K=torch.as_tensor(sup.K, dtype=torch.float32, device=device),
                 T_world_camera=torch.as_tensor(f.T_world_camera, dtype=torch.float32, device=device),
                 index=i,
                 predicted=pred,
@@ -211,14 +227,14 @@ def map_step(
 
 
 def _targets(frames: list[CachedFrame]) -> ViewTargets:
-    labels = None if any(f.labels is None for f in frames) else torch.stack([f.labels for f in frames])
-    depth = torch.stack([f.depth for f in frames])
+    labels = None if any(f.sup_labels is None for f in frames) else torch.stack([f.sup_labels for f in frames])
+    depth = torch.stack([f.sup_depth for f in frames])
     return ViewTargets(
-        rgb=torch.stack([f.rgb for f in frames]),
+        rgb=torch.stack([f.sup_rgb for f in frames]),
         depth=depth,
         labels=labels,
         mask=torch.ones_like(depth, dtype=torch.bool),
-        K=torch.stack([f.K for f in frames]),
+        K=torch.stack([f.sup_K for f in frames]),
         T_world_camera=torch.stack([f.T_world_camera for f in frames]),
     )
 
@@ -319,7 +335,12 @@ def train(config: RefinerTrainConfig, *, resume: bool = True, config_path: str |
         predictor = load_predictor(config.predictor_checkpoint, device=info.device)
         if predictor.feature_dim != config.refiner.feature_dim:
             raise ConfigError(f"train_refiner: refiner.feature_dim = {config.refiner.feature_dim}, but the predictor gives F = {predictor.feature_dim}")
-        refiner = GaussianRefinementNetwork(config.refiner).to(info.device)
+        if config.init_checkpoint:
+            refiner = load_refiner(config.init_checkpoint, info.device, feature_dim=config.refiner.feature_dim)
+            if refiner.config != config.refiner:
+                raise ConfigError(f"train_refiner: init_checkpoint {config.init_checkpoint} has refiner config {refiner.config}, the config asks for {config.refiner}")
+        else:
+            refiner = GaussianRefinementNetwork(config.refiner).to(info.device)
         opt = torch.optim.AdamW(refiner.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         log = MetricsLog(out / "log.jsonl", enabled=info.is_main)
         step = 0

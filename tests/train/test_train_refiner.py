@@ -17,6 +17,7 @@ import yaml
 
 from gs4.errors import ConfigError
 from gs4.gaussians import GaussianMap
+from gs4.models.backbone import BackboneConfig
 from gs4.models.predictor import Predictor, PredictorConfig, predictor_state
 from gs4.models.refiner import GaussianRefinementNetwork, RefinerConfig, load_refiner
 from gs4.slam.mapper import Mapper, MapperConfig
@@ -67,7 +68,9 @@ def scene(tmp_path_factory) -> Path:
 def predictor_ckpt(tmp_path_factory) -> Path:
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("ckpt") / "predictor.pt"
-    torch.save(predictor_state(Predictor(PredictorConfig())), path)
+    # A randomly initialised predictor (no pretrained read): its geometry head starts at the
+    # non-learned baseline, which is all these tests need.
+    torch.save(predictor_state(Predictor(PredictorConfig(backbone=BackboneConfig(pretrained="none", freeze_stem=False)))), path)
     return path
 
 
