@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import threading
+import time
 from pathlib import Path
 
 from app.config import COLOUR_MODES, AppConfig
@@ -50,8 +50,9 @@ def config_from_args(args: argparse.Namespace) -> AppConfig:
     )
 
 
-def run(args: argparse.Namespace, *, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
-    """Start the viewer and serve until interrupted (or until ``stop`` is set)."""
+def start(args: argparse.Namespace):
+    """Open the data, build the viewer and its worker, print the URL; returns the running
+    :class:`app.server.App`."""
     from app.server import build_app, slam_session_factory
     from gs4.data import open_sequence
     from gs4.slam.config import load_system_config
@@ -69,14 +70,20 @@ def run(args: argparse.Namespace, *, ready: threading.Event | None = None, stop:
         raise GS4Error(f"--out {out_dir}: cannot create the output folder: {exc}") from exc
     factory = slam_session_factory(system_config, width, height, first=sequence)
     app = build_app(config, factory, out_dir=out_dir, verbose=args.verbose)
-    print(f"GS4 viewer: {app.url}  (data: {config.data}, {len(sequence)} frames at {sequence.width}x{sequence.height}; "
-          f"output: {out_dir.resolve()})", flush=True)
-    if ready is not None:
-        ready.set()
-    stop = stop or threading.Event()
+    print(
+        f"GS4 viewer: {app.url}  (data: {config.data}, {len(sequence)} frames at {sequence.width}x{sequence.height}; "
+        f"output: {out_dir.resolve()})",
+        flush=True,
+    )
+    return app
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the viewer and serve until interrupted."""
+    app = start(args)
     try:
-        while not stop.wait(0.5):
-            pass
+        while True:
+            time.sleep(0.5)
     except KeyboardInterrupt:
         print("gs4-app: stopping", file=sys.stderr)
     finally:

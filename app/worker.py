@@ -333,7 +333,7 @@ class SLAMWorker:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise TimeoutError(f"worker state did not reach the condition in {timeout} s; last state: {self._state}")
-                self._cond.wait(left)
+                self._cond.wait(min(left, 0.05))  # also re-check predicates on things outside the state
             return self._state
 
     # -- the worker thread ---------------------------------------------------------------
@@ -411,7 +411,7 @@ class SLAMWorker:
     def _open(self, spec: str) -> None:
         self._playing = False
         self._pending_steps = 0
-        self._set_state(activity=f"loading {spec}", playing=False, error=None)
+        self._set_state(activity=f"loading {spec}", playing=False, error=None, sequence=str(spec) if self._session is None else self._state.sequence)
         session = self._factory(spec)
         self._session = session
         self._clear_run_caches()

@@ -1,0 +1,154 @@
+"""End to end in a real headless Chromium: the app on a tiny synthetic sequence, driven
+through its GUI, checked through what the browser draws (``client.get_render``)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import add_arguments, start
+from app.scene import T_to_wxyz_position
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = next((p for p in ("/usr/lib/chromium/chromium", "/usr/bin/chromium") if Path(p).is_file()), None)
+# The flags that render viser's splats in software here (see DESIGN.md).
+FLAGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-quic",
+    "--no-first-run",
+]
+DATA = "synthetic:seed=5,frames=6,width=96,height=72"
+TIMEOUT = 40.0
+
+
+def wait(cond, timeout: float = TIMEOUT, what: str = "condition", every: float = 0.2):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = cond()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(every)
+
+
+def render_until(render, ok, what: str, timeout: float = TIMEOUT) -> np.ndarray:
+    """Renders until ``ok(render)`` holds; returns that render."""
+    deadline = time.monotonic() + timeout
+    while True:
+        r = render()
+        if ok(r):
+            return r
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.3)
+
+
+@pytest.fixture
+def running_app(tmp_path):
+    cfg = tmp_path / "app_test.yaml"
+    # The real system with dataset poses (the tiny frames are too small for odometry).
+    # Live evaluation is off: gs4.slam.evaluation currently fails on labelled frames
+    # (confusion_matrix rejects the render's UNLABELLED pixels) - reported to the lead.
+    cfg.write_text("base: base.yaml\ntracker: {kind: gt}\npredictor: {kind: baseline}\nrefine: false\neval: {live: false, final: false}\n")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(
+        ["--data", DATA, "--config", str(cfg), "--port", "0", "--out", str(tmp_path / "out"), "--width", "96", "--height", "72"]
+    )
+    app = start(args)
+    yield app
+    app.stop()
+    assert not app.worker.alive
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install chromium)")
+def test_the_app_in_a_real_browser(running_app, tmp_path):
+    from playwright.sync_api import sync_playwright
+    from plyfile import PlyData
+
+    app = running_app
+    worker = app.worker
+    worker.wait_for(lambda s: s.activity in ("ready", "error"), 120.0)
+    assert worker.state.error is None, worker.state.error
+    session_seq = worker._session.sequence
+    K = session_seq.K
+    T0 = session_seq[0].T_world_camera
+    wxyz, position = T_to_wxyz_position(T0)
+    # Look from a little behind the first camera so its splats fill the view.
+    position = position - 0.3 * T0[:3, 2]
+    fov = 2 * float(np.arctan2(session_seq.height / 2, K[1, 1]))
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        try:
+            page = browser.new_page(viewport={"width": 900, "height": 700})
+            page.goto(app.url)
+            client = wait(lambda: next(iter(app.server.get_clients().values()), None), what="the browser to connect")
+
+            def render():
+                return client.get_render(120, 160, wxyz=wxyz, position=position, fov=fov, timeout=20.0).astype(np.float32)
+
+            empty = render()
+
+            # Step: the frame counter advances and the splats appear in the browser's render.
+            page.get_by_role("button", name="Step", exact=True).click()
+            # The first step also compiles / warms the renderer: allow for a busy machine.
+            page.get_by_text("Frame 1 / 6").wait_for(timeout=3 * TIMEOUT * 1000)
+            worker.wait_for(lambda s: s.activity == "paused" and app.scene.num_splats > 0, TIMEOUT)
+            n_splats = app.scene.num_splats
+            assert 0 < n_splats <= 10_000
+            rgb_render = render_until(render, lambda r: np.abs(r - empty).mean() > 5.0, "splats in the render")
+
+            # Colour mode: the render changes.
+            page.get_by_label("Colour").click()
+            page.get_by_role("option", name="Semantic").click()
+            worker.wait_for(lambda s: s.colour_mode == "Semantic", TIMEOUT)
+            render_until(render, lambda r: np.abs(r - rgb_render).mean() > 3.0, "the semantic colours in the render")
+
+            # Optimise: the iteration happens and the status says so.
+            page.get_by_role("button", name="Optimise").click()
+            page.get_by_text("Optimisation runs: 1").wait_for(timeout=TIMEOUT * 1000)
+            assert "iteration(s)" in worker.state.last_optimise
+
+            # A second tab (and a reload) sees the same state.
+            other = browser.new_page(viewport={"width": 900, "height": 700})
+            other.goto(app.url)
+            other.get_by_text("Frame 1 / 6").wait_for(timeout=TIMEOUT * 1000)
+            other.reload()
+            other.get_by_text("Optimisation runs: 1").wait_for(timeout=TIMEOUT * 1000)
+            other.close()
+
+            # Export: refused outside the output folder, written inside it, offered for download.
+            # viser's text input is not tied to its <label>; take the input in the label's row.
+            name_box = page.locator(
+                "xpath=//label[text()='File name']/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input"
+            )
+            name_box.fill("../outside.ply")
+            wait(lambda: app.gui.export_name.value == "../outside.ply", what="the file name to reach the server")
+            page.get_by_role("button", name="Export PLY").click()
+            worker.wait_for(lambda s: s.error is not None and "'..'" in s.error, TIMEOUT)
+            assert not (tmp_path / "outside.ply").exists()
+            name_box.fill("e2e/test.ply")
+            wait(lambda: app.gui.export_name.value == "e2e/test.ply", what="the file name to reach the server")
+            page.get_by_role("button", name="Export PLY").click()
+            worker.wait_for(lambda s: s.activity == "exported", TIMEOUT)
+            ply = tmp_path / "out" / "e2e" / "test.ply"
+            data = PlyData.read(str(ply))
+            names = [p.name for p in data["vertex"].properties]
+            assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+            assert data["vertex"].count == worker.state.num_gaussians
+            assert (tmp_path / "out" / "e2e" / "test_semantic.ply").is_file()
+            page.get_by_text("test.ply").first.wait_for(timeout=TIMEOUT * 1000)  # the download notification
+        finally:
+            browser.close()

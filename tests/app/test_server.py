@@ -1,0 +1,55 @@
+"""The whole app (viser server + GUI + publisher + worker) on the stand-in system, no browser."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.config import AppConfig
+from app.server import build_app
+from app.worker import Export, LoadSequence, Optimise, Reset, SetColourMode, Step
+
+TIMEOUT = 10.0
+
+
+def test_app_publishes_the_scene_and_gui(fake_factory, tmp_path):
+    config = AppConfig(port=0, chunk_frames=4, data="fake:12")
+    app = build_app(config, fake_factory, out_dir=tmp_path)
+    w = app.worker
+    try:
+        w.wait_for(lambda s: s.activity == "ready", TIMEOUT)
+        assert app.url.startswith("http://127.0.0.1:")
+        w.post(Step(6))
+        w.wait_for(lambda s: s.frame == 6 and s.activity == "paused", TIMEOUT)
+        system = fake_factory.made[0].system
+        assert app.scene.num_splats == system.num_gaussians
+        assert app.scene.chunk_ids() == [0, 1]
+        assert app.scene.keyframe_ids() == [0, 3]
+        assert "**Frame 6 / 12**" in app.gui.status.content
+        assert "class4" in app.gui.legend.content  # the sequence's own classes
+        assert app.gui.rendered_rgb.image.shape[1] == config.panel_width
+        w.post(SetColourMode("Semantic"))
+        w.wait_for(lambda s: s.colour_mode == "Semantic", TIMEOUT)
+        w.post(Step())
+        w.wait_for(lambda s: s.frame == 7 and s.activity == "paused", TIMEOUT)
+        assert app.scene.colour_mode == "Semantic" and app.gui.legend.visible
+        sent_before = app.publisher.stats.splats_sent
+        w.post(Optimise(2))
+        w.wait_for(lambda s: s.optimise_runs == 1, TIMEOUT)
+        w.wait_for(lambda s: app.publisher.stats.splats_sent - sent_before == system.num_gaussians, TIMEOUT)
+        # An export for a tab that is not connected just writes the files.
+        w.post(Export("m.ply", client_id=12345, download=True))
+        w.wait_for(lambda s: s.activity == "exported", TIMEOUT)
+        assert (tmp_path / "m.ply").is_file()
+        w.post(Reset())
+        w.wait_for(lambda s: s.activity == "reset", TIMEOUT)
+        w.wait_for(lambda s: app.scene.num_splats == 0, TIMEOUT)
+        assert app.scene.keyframe_ids() == []
+        w.post(LoadSequence("fake:3"))
+        w.wait_for(lambda s: s.num_frames == 3 and s.activity == "ready", TIMEOUT)
+        w.post(Step(3))
+        w.wait_for(lambda s: s.activity == "finished", TIMEOUT)
+        assert app.scene.num_splats == fake_factory.made[-1].system.num_gaussians
+        assert np.all(np.diff(app.scene.chunk_ids()) > 0)
+    finally:
+        app.stop()
+    assert not w.alive
