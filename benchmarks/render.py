@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -141,13 +144,62 @@ def run_case(rasterize, scene, width, height, reps, backend="cpu"):
     return out
 
 
+def memory_probe(width: int, height: int, n_gauss: int) -> None:
+    """In a fresh process: peak resident memory added by one forward + backward (MB)."""
+    from gs4.render import rasterize
+
+    scene = make_scene(width, height, n_gauss)
+    warm = make_scene(64, 48, 500)
+    leaves = [p.clone().requires_grad_(True) for p in warm[:6]]
+    c, a, d = rasterize(*leaves, warm[6], 64, 48)
+    (c.sum() + a.sum() + d.sum()).backward()
+    leaves = [p.clone().requires_grad_(True) for p in scene[:6]]
+    _peak_rss_reset()
+    base = _rss_kb("VmRSS")
+    c, a, d = rasterize(*leaves, scene[6], width, height)
+    (c.sum() + a.sum() + d.sum()).backward()
+    print((_rss_kb("VmHWM") - base) / 1024.0)
+
+
+def compile_probe() -> None:
+    """In a fresh process: seconds to import gs4.render and run a first float32 forward + backward."""
+    t0 = time.perf_counter()
+    from gs4.render import rasterize
+
+    warm = make_scene(64, 48, 500)
+    leaves = [p.clone().requires_grad_(True) for p in warm[:6]]
+    c, a, d = rasterize(*leaves, warm[6], 64, 48)
+    (c.sum() + a.sum() + d.sum()).backward()
+    print(time.perf_counter() - t0)
+
+
+def _probe(argv: list[str], threads: int, env: dict | None = None) -> float:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(threads), *argv]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--skip-reference", action="store_true")
+    parser.add_argument("--memory-probe", nargs=3, type=int, metavar=("W", "H", "N"), help=argparse.SUPPRESS)
+    parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.memory_probe:
+        memory_probe(*args.memory_probe)
+        return
+    if args.compile_probe:
+        compile_probe()
+        return
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        cold = _probe(["--compile-probe"], args.threads, env)
+        warm_start = _probe(["--compile-probe"], args.threads, env)
+    print(f"start-up (import + first 64x48 forward + backward, float32): {cold:.1f} s with an empty numba cache, "
+          f"{warm_start:.2f} s with the cache filled")
     from gs4.render import rasterize
     from gs4.render.cpu import rasterize_cpu
 
@@ -155,10 +207,8 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
     flops = gemm_flops()
     print(f"float32 GEMM rate: {flops / 1e9:.1f} GFLOP/s (floor = contributing pairs x {FLOP_PER_PAIR:.0f} flop / this rate)")
-    t0 = time.perf_counter()
     warm = make_scene(64, 48, 500)
     rasterize(*warm, 64, 48)
-    print(f"first call (numba cache load or compile): {time.perf_counter() - t0:.2f} s")
 
     cases = [(320, 240, 50_000, 0.05, 0.15), (640, 480, 200_000, 0.15, 0.5)]
     for width, height, n_gauss, fwd_target, bwd_target in cases:
@@ -168,13 +218,7 @@ def main() -> None:
             rasterize_cpu(*scene, width, height, 0.01, 1e10, stats=stats)
         s = stats[0]
         times = run_case(rasterize, scene, width, height, args.reps)
-        _peak_rss_reset()
-        base = _rss_kb("VmRSS")
-        leaves = [p.clone().requires_grad_(True) for p in scene[:6]]
-        c, a, d = rasterize(*leaves, scene[6], width, height)
-        (c.sum() + a.sum() + d.sum()).backward()
-        peak_mb = (_rss_kb("VmHWM") - base) / 1024.0
-        del c, a, d, leaves
+        peak_mb = _probe(["--memory-probe", str(width), str(height), str(n_gauss)], args.threads)
         floor = s.n_contributing * FLOP_PER_PAIR / flops
         n_pix = width * height
         print(f"\n== {width}x{height}, {n_gauss} Gaussians, RGB + depth + alpha ==")
@@ -183,9 +227,10 @@ def main() -> None:
         print(f"forward (no grad)   {times['fwd_nograd'] * 1e3:8.1f} ms")
         print(f"forward (autograd)  {times['fwd'] * 1e3:8.1f} ms   target <= {fwd_target * 1e3:.0f} ms")
         print(f"forward + backward  {times['fwd_bwd'] * 1e3:8.1f} ms   target <= {bwd_target * 1e3:.0f} ms")
-        print(f"arithmetic floor    {floor * 1e3:8.2f} ms   forward / floor {times['fwd'] / floor:.1f}x, "
-              f"forward+backward / floor {times['fwd_bwd'] / floor:.1f}x")
-        print(f"peak extra memory (forward + backward) {peak_mb:.0f} MB")
+        print(f"arithmetic floor    {floor * 1e3:8.2f} ms   forward / floor {times['fwd'] / floor:.0f}x, "
+              f"forward+backward / floor {times['fwd_bwd'] / floor:.0f}x; "
+              f"{times['fwd'] * 1e9 / s.n_contributing:.1f} ns per contributing pair (forward)")
+        print(f"peak extra memory (forward + backward, fresh process) {peak_mb:.0f} MB   target <= 300 MB")
 
         sem = make_scene(width, height, n_gauss, n_dim=20)
         sem_times = run_case(rasterize, sem, width, height, args.reps)

@@ -8,9 +8,11 @@ at ``(j + 0.5, i + 0.5)``, as in gsplat.
 The rasteriser visits, for each 16x16 tile, its Gaussians front to back and, for each
 Gaussian, only the pixels of each row whose Mahalanobis distance puts the Gaussian's
 alpha at or above 1/255 (the row's span of the ellipse ``d^T Sigma^-1 d <= 2 ln(255 o)``).
-Per-pixel arithmetic then follows gsplat exactly (alpha clamp 0.999, skip below 1/255,
-stop before the Gaussian that takes transmittance to 1e-4 or below), so the result is
-the same as a naive loop over every pixel and every Gaussian. The backward pass walks
+Per-pixel arithmetic then follows gsplat (alpha clamp 0.999, skip below 1/255, stop
+before the Gaussian that takes transmittance to 1e-4 or below), so the result is the
+same as a naive loop over every pixel and every Gaussian. exp(-sigma) is stepped along
+each row by two multiplications (see ``_row_exp``); gsplat's sigma < 0 test is dropped
+(the conic is positive definite, so it only ever caught rounding). The backward pass walks
 each tile back to front from the last contributing Gaussian, recovering transmittance
 by division as gsplat does, and sums per-Gaussian gradients into per-thread buffers.
 """
@@ -143,6 +145,19 @@ def _row_span(i, my, mx, a, b, c, rs, x0, x1):
     return j0, j1, dy
 
 
+@njit(inline="always")
+def _row_exp(j0, mx, dy, a, b, c):
+    """exp(-sigma) at column j0 and its ratio to column j0 + 1.
+
+    Along a row sigma(dx) = a dx^2 / 2 + b dy dx + c dy^2 / 2 is quadratic, so
+    exp(-sigma(dx + 1)) = exp(-sigma(dx)) * step(dx) with step(dx + 1) = step(dx) * exp(-a):
+    two multiplications per pixel instead of an exp (relative drift ~1e-15 over a tile row).
+    """
+    dx = j0 + 0.5 - mx
+    sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+    return math.exp(-sigma), math.exp(-(a * dx + 0.5 * a + b * dy))
+
+
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_forward(
     tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
@@ -187,20 +202,23 @@ def rasterize_forward(
             o = np.float64(opacities[n])
             z = np.float64(depths[g])
             rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            decay = math.exp(-a)
             i0 = max(bounds[g, 2], y0)
             i1 = min(bounds[g, 3], y1)
             for i in range(i0, i1 + 1):
                 j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                if j0 > j1:
+                    continue
                 row = (i - y0) * tile_size - x0
+                vis, step = _row_exp(j0, mx, dy, a, b, c)
                 for j in range(j0, j1 + 1):
                     p = row + j
+                    vis_here = vis
+                    vis *= step
+                    step *= decay
                     if done[p]:
                         continue
-                    dx = j + 0.5 - mx
-                    sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
-                    if sigma < 0.0:
-                        continue
-                    alpha = min(ALPHA_MAX, o * math.exp(-sigma))
+                    alpha = min(ALPHA_MAX, o * vis_here)
                     if alpha < ALPHA_MIN:
                         continue
                     t_here = trans[p]
@@ -288,6 +306,7 @@ def rasterize_backward(
             o = np.float64(opacities[n])
             z = np.float64(depths[g])
             rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            decay = math.exp(-a)
             for k in range(n_dim):
                 g_col[k] = 0.0
             g_mx = 0.0
@@ -302,16 +321,18 @@ def rasterize_backward(
             i1 = min(bounds[g, 3], y1)
             for i in range(i0, i1 + 1):
                 j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                if j0 > j1:
+                    continue
                 row = (i - y0) * tile_size - x0
+                vis_next, step = _row_exp(j0, mx, dy, a, b, c)
                 for j in range(j0, j1 + 1):
                     p = row + j
+                    vis = vis_next
+                    vis_next *= step
+                    step *= decay
                     if idx > last[p]:
                         continue
                     dx = j + 0.5 - mx
-                    sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
-                    if sigma < 0.0:
-                        continue
-                    vis = math.exp(-sigma)
                     alpha_raw = o * vis
                     alpha = min(ALPHA_MAX, alpha_raw)
                     if alpha < ALPHA_MIN:
