@@ -1,0 +1,114 @@
+"""Gaussian Prediction Model vs the non-learned baseline: rendering quality, mIoU, Gaussian count, time.
+
+    OMP_WAIT_POLICY=PASSIVE python benchmarks/predictor.py [--checkpoint checkpoints/predictor.pt]
+        [--scenes 4] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--json out.json]
+
+Data: held-out synthetic scenes (seeds 1_000_000 + i, never trained on; generated at the
+largest size and resized), zero-shot ICL living room (``icl_livingroom1_micro``, reference
+poses; input and +offset frames), and the TUM / NYU / SUN single frames (input view only).
+For every size and stage 2, 3, 4 it prints, for the learned model and the baseline, PSNR
+and depth L1 (cm) at the input view and at the view ``offset`` frames later (co-visible
+pixels only), 2D mIoU of the rendered semantics at the input view (synthetic), Gaussians
+per frame, and the time of one ``predict`` call on 2 threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gs4.data import open_sequence, resize_frame
+from gs4.data.single import shared_single_frames
+from gs4.models import BaselinePredictor, load_predictor
+from gs4.train.predictor import PredictorDataConfig, build_scene, evaluate_frames, load_scene, scene_frame_pairs
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def held_out_pairs(scenes: int, frames: int, width: int, height: int, offset: int, sizes: list[tuple[int, int]], cache: str) -> dict:
+    cfg = PredictorDataConfig(cache_dir=cache, frames_per_scene=frames, width=width, height=height, spec_extra="noise=1")
+    out: dict = {s: [] for s in sizes}
+    for i in range(scenes):
+        seed = 1_000_000 + i
+        sc = load_scene(build_scene(seed, cfg), seed)
+        for w, h in sizes:
+            out[(w, h)] += scene_frame_pairs(sc, w, h, offset, step=5)
+    return out
+
+
+def icl_pairs(offset: int, sizes: list[tuple[int, int]], every: int = 30) -> dict:
+    seq = open_sequence(SHARED / "icl_livingroom1_micro")
+    idx = list(range(0, len(seq) - offset, every))
+    frames = {i: seq[i] for i in set(idx + [i + offset for i in idx])}
+    return {(w, h): [(resize_frame(frames[i], w, h), resize_frame(frames[i + offset], w, h)) for i in idx] for w, h in sizes}
+
+
+def single_pairs(sizes: list[tuple[int, int]]) -> dict:
+    frames = shared_single_frames(SHARED)
+    return {(w, h): [(resize_frame(f, w, h), None) for f in frames.values()] for w, h in sizes}
+
+
+def time_predict(model, frame, stage: int, reps: int = 10) -> float:
+    model.predict(frame, stage=stage)
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        model.predict(frame, stage=stage)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)) * 1000.0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--scenes", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--offset", type=int, default=15)
+    ap.add_argument("--sizes", nargs="+", default=["320x240", "640x480"])
+    ap.add_argument("--stages", nargs="+", type=int, default=[2, 3, 4])
+    ap.add_argument("--baseline-radius", type=float, default=0.5, help="baseline radius as a fraction of the token footprint")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cache", default=".cache/predictor_scenes")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    torch.set_num_threads(args.threads)
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
+    big = max(sizes)
+    model = load_predictor(args.checkpoint)
+    base = BaselinePredictor(model.num_classes, model.feature_dim, radius_factor=args.baseline_radius)
+    sets = {
+        "synthetic held-out": held_out_pairs(args.scenes, args.frames, big[0], big[1], args.offset, sizes, args.cache),
+        "ICL (zero-shot)": icl_pairs(args.offset, sizes),
+        "TUM/NYU/SUN single (zero-shot)": single_pairs(sizes),
+    }
+    results = []
+    hdr = f"{'data':32s} {'size':8s} st {'model':8s} {'PSNR in':>8s} {'dL1 in':>7s} {'PSNR nv':>8s} {'dL1 nv':>7s} {'mIoU':>6s} {'N':>6s} {'ms':>6s}"
+    print(f"uptime load: {os.getloadavg()}  (timings on a shared 2-core box may be inflated)")
+    print(hdr)
+    for name, by_size in sets.items():
+        for size in sizes:
+            pairs = by_size[size]
+            for stage in args.stages:
+                for tag, pred in (("learned", model), ("baseline", base)):
+                    ev = evaluate_frames(pred, pairs, stage, args.offset)
+                    ms = time_predict(pred, pairs[0][0], stage, reps=5) if name.startswith("synthetic") else float("nan")
+                    row = {"data": name, "size": f"{size[0]}x{size[1]}", "stage": stage, "model": tag, "ms": ms, **ev}
+                    results.append(row)
+                    f = lambda k: ev.get(k, float("nan"))  # noqa: E731
+                    print(f"{name:32s} {row['size']:8s} {stage:2d} {tag:8s} {f('psnr_in'):8.2f} {f('depth_l1_in_cm'):7.2f} "
+                          f"{f('psnr_novel'):8.2f} {f('depth_l1_novel_cm'):7.2f} {f('miou_in') if tag == 'learned' else float('nan'):6.1f} "
+                          f"{f('gaussians'):6.0f} {ms:6.1f}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,356 @@
+"""The Gaussian Prediction Model: one RGB-D frame and its pose -> sparse semantic 3D Gaussians.
+
+Pipeline (see DESIGN.md, "The method in one page"):
+
+1. :class:`~gs4.models.backbone.RGBDBackbone` gives encoder and decoder tokens at strides
+   4, 8, 16, 32.
+2. At the chosen stage s (2 = H/8, 3 = H/16, 4 = H/32; one model serves all three) the
+   encoder and decoder tokens of that level are concatenated, projected to F channels (a
+   projection per stage) and passed through shared windowed-attention transformer layers
+   (:mod:`gs4.models.attention2d`).
+3. Shared MLP heads decode each token into (dx, dy, d_depth, d_rgb[3], scale[3], quat[4],
+   opacity) and class logits [C]. The centre is the back-projection of the token pixel
+   (u + dx, v + dy) at depth z + d_depth with K and ``T_world_camera``; the colour is the
+   token's mean pixel colour + d_rgb. The final layer of the geometry head starts at zero,
+   so an untrained model reproduces the non-learned baseline of :mod:`gs4.models.baseline`.
+4. Each Gaussian keeps its token's final feature f_i [F] for the refinement network.
+
+Tokens whose patch has no valid depth are dropped (no Gaussian). A frame without valid
+depth anywhere raises :class:`~gs4.errors.DataError`.
+
+Semantics: a per-token classifier on f_i (not a Mask2Former query head): at stage 2 and
+320x240 it adds ~0.1 ms, where a query decoder with masked cross-attention would cost a
+large part of the 80 ms budget of a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from gs4.config import from_dict
+from gs4.data.classes import SCANNET20_CLASSES
+from gs4.data.frame import Frame
+from gs4.errors import CheckpointError, ConfigError
+from gs4.gaussians import Gaussians
+from gs4.models.attention2d import LocalAttention2d
+from gs4.models.backbone import BackboneConfig, RGBDBackbone, fuse_batchnorm_
+from gs4.models.baseline import STAGES, backproject_tokens, frame_tensors, pad_to_multiple, stage_stride, token_base
+
+#: Format version of predictor checkpoints.
+CHECKPOINT_VERSION = 1
+#: The checkpoint shipped in the repository, loaded by ``load_predictor()``.
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "predictor.pt"
+
+# Layout of the geometry head's output channels.
+_GEO = {"dxy": slice(0, 2), "dz": slice(2, 3), "drgb": slice(3, 6), "scale": slice(6, 9), "quat": slice(9, 13), "opacity": slice(13, 14)}
+_GEO_DIM = 14
+
+
+@dataclass
+class PredictorConfig:
+    """Settings of the Gaussian Prediction Model (stored in every checkpoint)."""
+
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    #: Token feature dimension F (the features f_i handed to the refiner).
+    feature_dim: int = 64
+    attn_layers: int = 2
+    attn_heads: int = 4
+    #: Attention window in tokens (window x window).
+    window: int = 8
+    class_names: list[str] = field(default_factory=lambda: list(SCANNET20_CLASSES))
+    stages: list[int] = field(default_factory=lambda: [2, 3, 4])
+    #: Initial isotropic radius as a fraction of the token footprint (same as the baseline).
+    radius_factor: float = 0.5
+    #: Initial opacity (same as the baseline).
+    init_opacity: float = 0.9
+    #: Largest pixel offset (dx, dy) in units of the token stride.
+    max_offset: float = 1.0
+    #: Largest depth correction as a fraction of the token depth.
+    max_depth_delta: float = 0.25
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_names)
+
+
+@dataclass
+class PredictionBatch:
+    """Per-token predictions of a batch on the token grid of one stage (T = h * w tokens).
+
+    means [B, T, 3] world; log_scales [B, T, 3]; quats [B, T, 4] wxyz (normalised);
+    opacity_logits [B, T]; colors [B, T, 3]; sem_logits [B, T, C]; features [B, T, F];
+    valid [B, T] bool (tokens with valid depth); grid (h, w); stride S.
+    """
+
+    means: torch.Tensor
+    log_scales: torch.Tensor
+    quats: torch.Tensor
+    opacity_logits: torch.Tensor
+    colors: torch.Tensor
+    sem_logits: torch.Tensor
+    features: torch.Tensor
+    valid: torch.Tensor
+    grid: tuple[int, int]
+    stride: int
+
+    def gaussians(self, b: int, frame_id: int = 0) -> Gaussians:
+        """The valid tokens of sample b as the project's container (keeps autograd)."""
+        m = self.valid[b]
+        n = int(m.sum())
+        dev = self.means.device
+        return Gaussians(
+            means=self.means[b][m],
+            log_scales=self.log_scales[b][m],
+            quats=self.quats[b][m],
+            opacity_logits=self.opacity_logits[b][m],
+            colors=self.colors[b][m],
+            sem_logits=self.sem_logits[b][m],
+            features=self.features[b][m],
+            refine_count=torch.zeros(n, dtype=torch.int64, device=dev),
+            frame_id=torch.full((n,), int(frame_id), dtype=torch.int64, device=dev),
+        )
+
+
+class Predictor(nn.Module):
+    """The Gaussian Prediction Model (see the module docstring)."""
+
+    def __init__(self, config: PredictorConfig) -> None:
+        super().__init__()
+        for s in config.stages:
+            if s not in STAGES:
+                raise ConfigError(f"predictor.stages: {s} is not a prediction stage; allowed: {list(STAGES)}")
+        if config.feature_dim % config.attn_heads:
+            raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
+        self.config = config
+        self.backbone = RGBDBackbone(config.backbone)
+        Fd = config.feature_dim
+        dec = config.backbone.decoder_dim
+        self.token_proj = nn.ModuleDict(
+            {str(s): nn.Sequential(nn.Linear(self.backbone.enc_channels[s - 1] + dec, Fd), nn.LayerNorm(Fd)) for s in config.stages}
+        )
+        self.attention = LocalAttention2d(Fd, config.attn_layers, config.attn_heads, config.window)
+        self.geo_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, _GEO_DIM))
+        nn.init.zeros_(self.geo_head[-1].weight)
+        nn.init.zeros_(self.geo_head[-1].bias)
+        self.sem_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, config.num_classes))
+        self.fused = False
+
+    @property
+    def num_classes(self) -> int:
+        return self.config.num_classes
+
+    @property
+    def feature_dim(self) -> int:
+        return self.config.feature_dim
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # -- tensor level (differentiable; used by training) ------------------------------
+    def forward_tensors(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T_world_camera: torch.Tensor,
+                        stage: int | list[int] = 2) -> PredictionBatch | dict[int, PredictionBatch]:
+        """Predict per-token Gaussians.
+
+        rgb [B, 3, H, W] in [0, 1]; depth [B, 1, H, W] metres (0 = missing); K [B, 3, 3]
+        (OpenCV convention); T_world_camera [B, 4, 4]. ``stage`` an int gives one
+        :class:`PredictionBatch`; a list gives ``{stage: PredictionBatch}`` from one
+        backbone pass. Images of any size are padded to a multiple of 32 (padding has no
+        depth, so it makes no Gaussians).
+        """
+        B = rgb.shape[0]
+        assert rgb.ndim == 4 and rgb.shape[1] == 3, rgb.shape
+        assert depth.shape == (B, 1) + tuple(rgb.shape[2:]), depth.shape
+        assert K.shape == (B, 3, 3), K.shape
+        assert T_world_camera.shape == (B, 4, 4), T_world_camera.shape
+        stages = [stage] if isinstance(stage, int) else list(stage)
+        for s in stages:
+            if s not in self.config.stages:
+                raise ValueError(f"stage {s} is not one this model predicts at; it has {self.config.stages}")
+        rgb, depth = pad_to_multiple(rgb, depth, 32)
+        K = K.to(rgb.dtype)
+        T_world_camera = T_world_camera.to(rgb.dtype)
+        enc, dec = self.backbone(rgb, depth)
+        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera) for s in stages}
+        return out[stage] if isinstance(stage, int) else out
+
+    def _decode(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor,
+                K: torch.Tensor, T_world_camera: torch.Tensor) -> PredictionBatch:
+        cfg = self.config
+        stride = stage_stride(stage)
+        base = token_base(rgb, depth, stride)
+        B, h, w = base.depth.shape
+        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
+        x = self.token_proj[str(stage)](tokens)
+        x = self.attention(x, base.valid)  # [B, h, w, F]
+        geo = self.geo_head(x)
+        sem = self.sem_head(x)
+        dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
+        z0 = base.depth
+        z = z0 * (1.0 + cfg.max_depth_delta * torch.tanh(geo[..., 2]))
+        means = backproject_tokens(base.u + dxy[..., 0], base.v + dxy[..., 1], z, K, T_world_camera)
+        fx = K[:, 0, 0, None, None]
+        log_r0 = torch.log((cfg.radius_factor * stride * z0.clamp_min(1e-3)) / fx)  # [B, h, w]
+        log_scales = log_r0[..., None] + geo[..., _GEO["scale"]]
+        q_cam = geo[..., _GEO["quat"]] + torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device, dtype=x.dtype)
+        q_cam = q_cam / q_cam.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        quats = _rotate_quats(T_world_camera, q_cam)
+        logit0 = math.log(cfg.init_opacity / (1.0 - cfg.init_opacity))
+        colors = (base.color + geo[..., _GEO["drgb"]]).clamp(0.0, 1.0)
+        T = h * w
+        return PredictionBatch(
+            means=means.reshape(B, T, 3),
+            log_scales=log_scales.reshape(B, T, 3),
+            quats=quats.reshape(B, T, 4),
+            opacity_logits=(logit0 + geo[..., 13]).reshape(B, T),
+            colors=colors.reshape(B, T, 3),
+            sem_logits=sem.reshape(B, T, -1),
+            features=x.reshape(B, T, -1),
+            valid=base.valid.reshape(B, T),
+            grid=(h, w),
+            stride=stride,
+        )
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T_world_camera: torch.Tensor,
+                stage: int | list[int] = 2) -> PredictionBatch | dict[int, PredictionBatch]:
+        """Same as :meth:`forward_tensors` (so DistributedDataParallel can wrap the model)."""
+        return self.forward_tensors(rgb, depth, K, T_world_camera, stage)
+
+    def fuse_for_inference(self) -> "Predictor":
+        """Fold BatchNorm into the convolutions (in place, eval mode) for faster inference.
+
+        The fused model predicts the same Gaussians; it is for inference only (not for
+        training or saving as a checkpoint).
+        """
+        self.eval()
+        fuse_batchnorm_(self.backbone)
+        self.fused = True
+        return self
+
+    # -- frame level (inference) -------------------------------------------------------
+    @torch.no_grad()
+    def predict(self, frame: Frame, stage: int = 2, T_world_camera: np.ndarray | torch.Tensor | None = None) -> Gaussians:
+        """Gaussians [N] of one frame in world coordinates (refine_count 0, frame_id = frame.index).
+
+        The pose is ``T_world_camera`` if given, else ``frame.T_world_camera``, else the
+        identity. Raises DataError for a frame without valid depth.
+        """
+        was_training = self.training
+        self.eval()
+        try:
+            rgb, depth, K, T = frame_tensors(frame, T_world_camera, self.device)
+            batch = self.forward_tensors(rgb, depth, K, T, stage)
+        finally:
+            self.train(was_training)
+        return batch.gaussians(0, frame.index)
+
+
+def _rotate_quats(T_world_camera: torch.Tensor, q_cam: torch.Tensor) -> torch.Tensor:
+    """Camera-frame rotations q_cam [B, h, w, 4] (wxyz) expressed in the world frame: R_wc * R(q)."""
+    from gs4.camera import quat_multiply, rotmat_to_quat
+
+    q_wc = rotmat_to_quat(T_world_camera[:, :3, :3])  # [B, 4]
+    return quat_multiply(q_wc[:, None, None, :].expand_as(q_cam), q_cam)
+
+
+# -- checkpoints ---------------------------------------------------------------------
+def predictor_state(model: Predictor, step: int = 0, half: bool = False) -> dict:
+    """The checkpoint dict of a model: model state, config, class names, version, step."""
+    if model.fused:
+        raise CheckpointError("predictor_state: a BatchNorm-fused (inference) model cannot be saved; save the unfused model")
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    return {
+        "model": state,
+        "config": asdict(model.config),
+        "class_names": list(model.config.class_names),
+        "version": CHECKPOINT_VERSION,
+        "step": int(step),
+    }
+
+
+def _config_from_checkpoint(ckpt: dict, path: Path) -> PredictorConfig:
+    for key in ("model", "config", "class_names", "version"):
+        if key not in ckpt:
+            raise CheckpointError(f"{path}: not a predictor checkpoint (no '{key}' entry; has {sorted(ckpt)})")
+    if ckpt["version"] != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {ckpt['version']}, this code reads version {CHECKPOINT_VERSION}")
+    try:
+        cfg = from_dict(PredictorConfig, ckpt["config"], f"{path} (config)")
+    except ConfigError as exc:
+        raise CheckpointError(f"{path}: the stored model config does not fit this code: {exc}") from exc
+    # The stored weights replace any pretrained start: do not read the wheel again.
+    cfg.backbone.pretrained = "none"
+    return cfg
+
+
+def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> None:
+    """Raise CheckpointError naming what differs between a checkpoint and an expected model config."""
+    if expect is None:
+        return
+    stored = ckpt["config"]
+    diffs = []
+    if list(ckpt["class_names"]) != list(expect.class_names):
+        diffs.append(f"classes: checkpoint has {len(ckpt['class_names'])} {list(ckpt['class_names'])[:4]}..., expected {len(expect.class_names)} {list(expect.class_names)[:4]}...")
+    if list(stored.get("stages", [])) != list(expect.stages):
+        diffs.append(f"stages: checkpoint has {stored.get('stages')}, expected {list(expect.stages)}")
+    for key in ("feature_dim", "attn_layers", "attn_heads", "window"):
+        if stored.get(key) != getattr(expect, key):
+            diffs.append(f"{key}: checkpoint has {stored.get(key)}, expected {getattr(expect, key)}")
+    exp_bb = asdict(expect.backbone)
+    for key in ("arch", "encoder_blocks", "extra_channels", "decoder_dim"):
+        if stored.get("backbone", {}).get(key) != exp_bb[key]:
+            diffs.append(f"backbone.{key}: checkpoint has {stored.get('backbone', {}).get(key)}, expected {exp_bb[key]}")
+    if diffs:
+        raise CheckpointError(f"{path}: checkpoint does not match the expected model: " + "; ".join(diffs))
+
+
+def load_state_checked(model: nn.Module, state: dict, path: Path) -> None:
+    """Load a state dict, raising CheckpointError that lists missing, unexpected and reshaped keys."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [f"{k}: checkpoint {list(state[k].shape)} vs model {list(own[k].shape)}" for k in own if k in state and state[k].shape != own[k].shape]
+    if missing or unexpected or shapes:
+        raise CheckpointError(
+            f"{path}: weights do not fit the model: {len(missing)} missing (e.g. {missing[:3]}), "
+            f"{len(unexpected)} unexpected (e.g. {unexpected[:3]}), {len(shapes)} with other shapes (e.g. {shapes[:3]})"
+        )
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Read a checkpoint file into a dict (CheckpointError when missing or unreadable)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: predictor checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise CheckpointError(f"{path}: cannot read the checkpoint: {exc}") from exc
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path}: expected a checkpoint dict, got {type(ckpt).__name__}")
+    return ckpt
+
+
+def load_predictor(checkpoint: str | Path | None = None, device="cpu", expect: PredictorConfig | None = None,
+                   fuse: bool = True) -> Predictor:
+    """The predictor from a checkpoint (default: the shipped ``checkpoints/predictor.pt``), in eval mode.
+
+    ``expect``: a config the checkpoint must match (classes, stages, sizes); a mismatch is a
+    CheckpointError saying what differs. ``fuse``: fold BatchNorm into the convolutions
+    (same predictions, faster; inference only).
+    """
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    ckpt = read_checkpoint(path)
+    cfg = _config_from_checkpoint(ckpt, path)
+    check_compatible(ckpt, path, expect)
+    model = Predictor(cfg)
+    load_state_checked(model, ckpt["model"], path)
+    model = model.to(device).eval()
+    return model.fuse_for_inference() if fuse else model

@@ -1,0 +1,1 @@
+"""Training loops, losses and checkpoints of GS4's networks."""

@@ -1,0 +1,170 @@
+"""The Gaussian Prediction Model: shapes, the baseline start, geometry, locality, checkpoints, bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from gs4.camera import project_points
+from gs4.data.frame import Frame
+from gs4.errors import CheckpointError, DataError
+from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
+from gs4.models.attention2d import LocalAttention2d
+from gs4.models.backbone import BackboneConfig, RGBDBackbone, wheel_weights_path
+from gs4.models.predictor import predictor_state
+from gs4.train.common import save_checkpoint
+
+
+def _frame(w=96, h=64, seed=0, hole=True) -> Frame:
+    rng = np.random.default_rng(seed)
+    rgb = rng.random((h, w, 3), dtype=np.float32)
+    depth = (1.0 + rng.random((h, w))).astype(np.float32)
+    if hole:
+        depth[:, : w // 4] = 0.0  # no depth in the left quarter
+    K = np.array([[80.0, 0, (w - 1) / 2], [0, 80.0, (h - 1) / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, 3] = [0.3, -0.2, 0.5]
+    c, s = np.cos(0.4), np.sin(0.4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    return Frame(rgb, depth, K, T, None, index=7)
+
+
+@pytest.fixture(scope="module")
+def model() -> Predictor:
+    torch.manual_seed(0)
+    return Predictor(PredictorConfig()).eval()
+
+
+def test_untrained_model_equals_baseline(model):
+    """Zero-initialised geometry head: the untrained model makes the baseline's Gaussians."""
+    f = _frame()
+    base = BaselinePredictor(radius_factor=model.config.radius_factor)
+    for stage in (2, 3, 4):
+        g = model.predict(f, stage=stage)
+        b = base.predict(f, stage=stage)
+        assert len(g) == len(b) > 0
+        torch.testing.assert_close(g.means, b.means, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(g.scales, b.scales, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(g.colors, b.colors)
+        torch.testing.assert_close(g.opacities, b.opacities)
+        assert g.sem_logits.shape == (len(g), 20) and g.features.shape == (len(g), 64)
+        assert (g.refine_count == 0).all() and (g.frame_id == 7).all()
+
+
+def test_tokens_without_depth_are_dropped_and_counts(model):
+    f = _frame(hole=True)
+    for stage, stride in ((2, 8), (3, 16), (4, 32)):
+        g = model.predict(f, stage=stage)
+        # Tokens whose patch holds at least one valid pixel (the image is padded to 96x64 already).
+        valid = f.depth.reshape(64 // stride, stride, 96 // stride, stride).max(axis=(1, 3)) > 0
+        assert len(g) == int(valid.sum())
+
+
+def test_baseline_means_project_to_token_centres():
+    f = _frame(hole=False)
+    g = BaselinePredictor().predict(f, stage=2)
+    uv, z = project_points(g.means.double(), torch.from_numpy(f.K), torch.from_numpy(f.T_world_camera))
+    ys, xs = np.meshgrid(np.arange(8) * 8 + 3.5, np.arange(12) * 8 + 3.5, indexing="ij")
+    np.testing.assert_allclose(uv[:, 0].numpy(), xs.reshape(-1), atol=1e-4)
+    np.testing.assert_allclose(uv[:, 1].numpy(), ys.reshape(-1), atol=1e-4)
+    patch_mean = f.depth.reshape(8, 8, 12, 8).mean(axis=(1, 3)).reshape(-1)
+    np.testing.assert_allclose(z.numpy(), patch_mean, rtol=1e-5)
+    # Radius: half the 8-pixel footprint at that depth.
+    np.testing.assert_allclose(g.scales[:, 0].numpy(), 0.5 * 8 * patch_mean / 80.0, rtol=1e-5)
+
+
+def test_no_depth_anywhere_is_an_error(model):
+    f = _frame()
+    f = replace(f, depth=np.zeros_like(f.depth))
+    with pytest.raises(DataError, match="no valid depth"):
+        model.predict(f)
+    with pytest.raises(DataError, match="no valid depth"):
+        BaselinePredictor().predict(f)
+
+
+def test_forward_tensors_is_differentiable(model):
+    f = _frame()
+    rgb = torch.from_numpy(f.rgb).permute(2, 0, 1)[None].requires_grad_(False)
+    depth = torch.from_numpy(f.depth)[None, None]
+    K = torch.from_numpy(f.K).float()[None]
+    T = torch.from_numpy(f.T_world_camera).float()[None]
+    model.zero_grad()
+    out = model.forward_tensors(rgb, depth, K, T, [2, 4])
+    loss = sum((o.means[o.valid] ** 2).sum() + o.colors.sum() + o.log_scales.sum() + o.sem_logits.logsumexp(-1).sum() for o in out.values())
+    loss.backward()
+    for name in ("geo_head.2.weight", "sem_head.2.weight", "token_proj.2.0.weight", "token_proj.4.0.weight", "backbone.lateral.1.weight", "backbone.lateral.3.weight"):
+        grad = dict(model.named_parameters())[name].grad
+        assert grad is not None and grad.abs().sum() > 0, name
+    # The frozen pretrained stem and stride-4 blocks take no gradient; the depth stem does.
+    params = dict(model.named_parameters())
+    assert params["backbone.stem.0.weight"].grad is None and params["backbone.stages.0.0._depthwise_conv.weight"].grad is None
+    assert params["backbone.depth_stem.6.weight"].grad.abs().sum() > 0
+
+
+def test_depth_stem_starts_neutral_and_rgb_is_pretrained():
+    bb = RGBDBackbone(BackboneConfig()).eval()
+    state = torch.load(wheel_weights_path("efficientnet-lite0"), map_location="cpu", weights_only=True)
+    torch.testing.assert_close(bb.stem[0].weight, state["_conv_stem.weight"])
+    torch.testing.assert_close(bb.stages[1][0]._depthwise_conv.weight, state["_blocks.3._depthwise_conv.weight"])
+    rgb = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        enc_a, dec_a = bb(rgb, torch.rand(1, 1, 64, 96) * 3)
+        enc_b, dec_b = bb(rgb, torch.zeros(1, 1, 64, 96))
+    for a, b in zip(enc_a + dec_a[1:], enc_b + dec_b[1:]):
+        torch.testing.assert_close(a, b)
+    assert [e.shape[-1] for e in enc_a] == [24, 12, 6, 3] and [d.shape[1] for d in dec_a[1:]] == [64] * 3
+    assert dec_a[0] is None
+    full = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, decoder_min_level=1)).eval()
+    with torch.no_grad():
+        assert full(rgb, torch.zeros(1, 1, 64, 96))[1][0].shape == (1, 64, 16, 24)
+
+
+def test_window_attention_is_local():
+    """A change to one token reaches only tokens of its window (one non-shifted layer)."""
+    torch.manual_seed(0)
+    att = LocalAttention2d(16, layers=1, heads=2, window=4).eval()
+    x = torch.randn(1, 9, 10, 16)
+    y = x.clone()
+    y[0, 1, 1] += 3.0 * torch.randn(16)
+    with torch.no_grad():
+        dx = (att(x) - att(y)).abs().sum(-1)[0]
+    changed = dx > 1e-6
+    assert changed[:4, :4].all()
+    assert not changed[4:].any() and not changed[:, 4:].any()
+    # Padded grid (9 x 10 is not a multiple of 4) and an all-invalid window stay finite.
+    valid = torch.ones(1, 9, 10, dtype=torch.bool)
+    valid[0, 4:8, 4:8] = False
+    assert torch.isfinite(att(x, valid)).all()
+
+
+def test_checkpoint_round_trip_and_mismatches(tmp_path, model):
+    path = tmp_path / "p.pt"
+    save_checkpoint(path, predictor_state(model, step=3))
+    f = _frame()
+    loaded = load_predictor(path, fuse=False)
+    torch.testing.assert_close(loaded.predict(f).means, model.predict(f).means)
+    # The BatchNorm-fused inference model predicts the same Gaussians.
+    fused = load_predictor(path)
+    assert fused.fused and not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    a, b = fused.predict(f, stage=3), model.predict(f, stage=3)
+    for name in ("means", "log_scales", "colors", "sem_logits", "features"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name), atol=1e-4, rtol=1e-4)
+    with pytest.raises(CheckpointError, match="fused"):
+        predictor_state(fused)
+
+    cfg = PredictorConfig()
+    with pytest.raises(CheckpointError, match="classes"):
+        load_predictor(path, expect=replace(cfg, class_names=cfg.class_names[:10]))
+    with pytest.raises(CheckpointError, match="stages"):
+        load_predictor(path, expect=replace(cfg, stages=[2, 3]))
+    bad = predictor_state(model)
+    bad["model"]["geo_head.2.weight"] = torch.zeros(3, 3)
+    save_checkpoint(tmp_path / "bad.pt", bad)
+    with pytest.raises(CheckpointError, match=r"geo_head.2.weight: checkpoint \[3, 3\] vs model \[14, 64\]"):
+        load_predictor(tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="not found"):
+        load_predictor(tmp_path / "missing.pt")
+    torch.save({"model": {}}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a predictor checkpoint"):
+        load_predictor(tmp_path / "other.pt")

@@ -1,0 +1,135 @@
+"""Predictor training: loss helpers against naive references, the loop with resume, torchrun with two processes."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from gs4.config import to_dict
+from gs4.errors import ConfigError
+from gs4.models import load_predictor
+from gs4.train.losses import covisibility_mask, token_label_distribution
+from gs4.train.predictor import TrainPredictorConfig, load_train_config, scene_path, train, train_seeds
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_token_label_distribution_matches_counting():
+    rng = np.random.default_rng(0)
+    lab = rng.integers(0, 5, (2, 16, 24))
+    lab[0, :8, :8] = 255
+    got = token_label_distribution(torch.from_numpy(lab), 8, 5).numpy()
+    for b in range(2):
+        for i in range(2):
+            for j in range(3):
+                patch = lab[b, i * 8 : i * 8 + 8, j * 8 : j * 8 + 8].reshape(-1)
+                patch = patch[patch != 255]
+                want = np.bincount(patch, minlength=5) / max(1, patch.size) if patch.size else np.zeros(5)
+                np.testing.assert_allclose(got[b, i, j], want, atol=1e-6)
+
+
+def test_covisibility_mask_wall_and_shift():
+    H, W = 24, 32
+    K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
+    depth = torch.full((H, W), 2.0)
+    T0 = torch.eye(4)
+    assert covisibility_mask(depth, K, T0, depth, K, T0).all()
+    # Target camera 0.5 m to the right looking at the same wall: its right part is unseen by the source.
+    T1 = torch.eye(4)
+    T1[0, 3] = 0.5
+    m = covisibility_mask(depth, K, T1, depth, K, T0)
+    u_src = torch.arange(W) + 0.5 * 30.0 / 2.0  # target pixel u lands at u + fx * 0.5 / z in the source
+    np.testing.assert_array_equal(m[0].numpy(), (torch.round(u_src) < W).numpy())
+    # Something in front of the wall in the source view occludes the target's view of the wall.
+    occluded = depth.clone()
+    occluded[:, :8] = 1.0
+    m2 = covisibility_mask(depth, K, T0, occluded, K, T0)
+    assert not m2[:, :8].any() and m2[:, 8:].all()
+
+
+def _write_fake_scene(cfg, seed: int, frames: int = 16) -> None:
+    """A textured box room seen by a camera moving sideways (stands in for a synthetic scene)."""
+    rng = np.random.default_rng(seed)
+    W, H = cfg.data.width, cfg.data.height
+    K = np.array([[0.8 * W, 0, (W - 1) / 2], [0, 0.8 * W, (H - 1) / 2], [0, 0, 1]])
+    tex = rng.random((H, W + 4 * frames, 3))
+    rgb, depth, labels, T = [], [], [], []
+    for f in range(frames):
+        rgb.append((tex[:, 2 * f : 2 * f + W] * 255).astype(np.uint8))
+        d = np.full((H, W), 2.0)
+        d[H // 2 :] = 1.5
+        depth.append((d * 1000).astype(np.uint16))
+        lab = np.zeros((H, W), np.uint8)
+        lab[H // 2 :] = 1
+        labels.append(lab)
+        t = np.eye(4)
+        t[0, 3] = 0.02 * f
+        T.append(t)
+    path = scene_path(seed, cfg.data)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, rgb=np.stack(rgb), depth=np.stack(depth), labels=np.stack(labels), K=K, T_world_camera=np.stack(T))
+
+
+def _tiny_config(tmp_path: Path, steps: int) -> TrainPredictorConfig:
+    cfg = load_train_config(REPO / "static_configs" / "train_predictor.yaml")
+    d = to_dict(cfg)
+    d["data"].update(cache_dir=str(tmp_path / "cache"), first_seed=1, num_scenes=2, val_first_seed=900000, val_scenes=1,
+                     frames_per_scene=16, width=64, height=48, views=2, min_offset=2, max_offset=4)
+    d.update(curriculum=[{"steps": steps, "width": 64, "height": 48}], batch_size=2, out_dir=str(tmp_path / "run"),
+             log_every=1, val_every=2, warmup_steps=1, ckpt_every_s=0.0, threads=1)
+    d["model"]["backbone"].update(pretrained="none", freeze_stem=False)
+    from gs4.config import from_dict
+
+    cfg = from_dict(TrainPredictorConfig, d)
+    for s in [1, 2, 900000]:
+        _write_fake_scene(cfg, s)
+    return cfg
+
+
+def test_train_resume_and_export(tmp_path):
+    cfg = _tiny_config(tmp_path, steps=4)
+    # First run stops after 2 steps (a shortened curriculum), the second resumes to 4.
+    from dataclasses import replace
+
+    short = replace(cfg, curriculum=[replace(cfg.curriculum[0], steps=2)])
+    out = train(short)
+    assert torch.load(out / "last.pt", weights_only=False)["step"] == 2
+    out = train(cfg)
+    ck = torch.load(out / "last.pt", weights_only=False)
+    assert ck["step"] == 4
+    steps = [r["step"] for r in map(json.loads, (out / "log.jsonl").read_text().splitlines()) if r["split"] == "train"]
+    assert steps == [1, 2, 3, 4]
+    val = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if '"val"' in line]
+    assert val and all(np.isfinite(v["psnr_in_s2"]) for v in val)
+    model = load_predictor(out / "predictor.pt")
+    assert model.config.stages == [2, 3, 4]
+    assert (out / "curve.png").stat().st_size > 1000 and (out / "config.yaml").is_file()
+
+
+def test_held_out_seeds_are_refused(tmp_path):
+    cfg = _tiny_config(tmp_path, steps=1)
+    from dataclasses import replace
+
+    with pytest.raises(ConfigError, match="held-out"):
+        train_seeds(replace(cfg.data, first_seed=999_999, num_scenes=2))
+
+
+def test_torchrun_two_cpu_processes(tmp_path):
+    cfg = _tiny_config(tmp_path, steps=2)
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(yaml.safe_dump(to_dict(cfg)))
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "gs4.train.predictor",
+           "--config", str(cfg_path)]
+    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert ck["step"] == 2 and len(ck["rng"]) == 2
+    # Each process drew its own samples (its own data stream).
+    assert ck["rng"][0]["numpy_gen"] != ck["rng"][1]["numpy_gen"]
