@@ -35,8 +35,8 @@ refiner:
   layers: 2
   knn: 16
 loss:
-  rgb_mse: 1.0
+  rgb_l1: 1.0
+  rgb_mse: 0.0
   ssim: 0.2
   depth_l1: 1.0
   semantic_ce: 0.1
-  token_seg: 0.0

@@ -6,8 +6,8 @@ what the mapper does at run time: the frozen predictor's Gaussians, covisibility
 insertion against the map so far, the refiner over the visible non-frozen map Gaussians
 plus the inserted ones, and pruning. The refined map is rendered at the current view and
 at up to ``past_views`` earlier views of the window and supervised with
-``1.0 * RGB (MSE, + ssim_weight * (1 - SSIM)) + 1.0 * depth L1 + 0.1 * semantic CE`` (the
-shared losses of :mod:`gs4.train.losses`), plus an optional opacity L1 on the refined
+``1.0 * RGB L1 + 0.2 * (1 - SSIM) + 1.0 * depth L1 + 0.1 * semantic CE`` (the shared loss
+terms of :mod:`gs4.train.losses`; see :class:`RefinerLossWeights` for why L1), plus an optional opacity L1 on the refined
 Gaussians (``opacity_reg``, our addition: it lets the refiner fade out redundant Gaussians
 so that pruning has something to remove).
 
@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import os
 import random
 import time
 from dataclasses import dataclass, field
@@ -38,7 +40,7 @@ import torch
 import torch.distributed as dist
 
 from gs4.config import dump_config, load_config, with_overrides
-from gs4.data import open_sequence, resize_frame
+from gs4.data import Frame, open_sequence, resize_frame
 from gs4.data.synthetic.spec import HELD_OUT_SEED_START
 from gs4.errors import ConfigError, GS4Error
 from gs4.gaussians import Gaussians
@@ -58,9 +60,41 @@ from gs4.train.common import (
     set_rng_state,
     setup_distributed,
 )
-from gs4.train.losses import LossWeights, ViewTargets, rendering_losses
+from gs4.train.losses import ViewTargets, depth_l1, render_views, rgb_l1, rgb_mse, semantic_ce, ssim_loss
 
 __all__ = ["RefinerTrainConfig", "CachedFrame", "map_step", "train", "add_arguments", "run"]
+
+
+@dataclass
+class RefinerLossWeights:
+    """Weights of the refiner's rendering loss. The RGB term is L1 by default: an MSE of
+    ~0.005 is drowned by a depth L1 of ~0.1 m at equal weights, and the refiner then trades
+    colour for coverage; L1 (as in the few-iteration optimisation) keeps them balanced."""
+
+    rgb_l1: float = 1.0
+    rgb_mse: float = 0.0
+    ssim: float = 0.2
+    depth_l1: float = 1.0
+    semantic_ce: float = 0.1
+
+
+def rendering_loss(g: Gaussians, targets: ViewTargets, weights: RefinerLossWeights, backend: str = "auto") -> dict[str, torch.Tensor]:
+    """Render g at the V target views and return the weighted terms and their 'total'."""
+    V, H, W = targets.depth.shape
+    feats = torch.cat([g.colors, g.sem_logits], dim=-1)  # [N, 3 + C]
+    out, _, depth = render_views(g.means, g.quats, g.scales, g.opacities, feats, targets.K, targets.T_world_camera, W, H, backend)
+    rgb = out[..., :3]
+    terms = {"depth_l1": depth_l1(depth, targets.depth, targets.mask)}
+    if weights.rgb_l1:
+        terms["rgb_l1"] = rgb_l1(rgb, targets.rgb, targets.mask)
+    if weights.rgb_mse:
+        terms["rgb_mse"] = rgb_mse(rgb, targets.rgb, targets.mask)
+    if weights.ssim:
+        terms["ssim"] = ssim_loss(rgb, targets.rgb, targets.mask)
+    if weights.semantic_ce and targets.labels is not None:
+        terms["semantic_ce"] = semantic_ce(out[..., 3:], targets.labels, targets.mask)
+    terms["total"] = sum(getattr(weights, k) * v for k, v in terms.items())
+    return terms
 
 
 @dataclass
@@ -69,7 +103,7 @@ class RefinerTrainConfig:
 
     refiner: RefinerConfig = field(default_factory=RefinerConfig)
     mapper: MapperConfig = field(default_factory=MapperConfig)
-    loss: LossWeights = field(default_factory=lambda: LossWeights(rgb_mse=1.0, ssim=0.2, depth_l1=1.0, semantic_ce=0.1, token_seg=0.0))
+    loss: RefinerLossWeights = field(default_factory=RefinerLossWeights)
     opacity_reg: float = 0.0
     #: Detach the map between the frames of a window (truncated back-propagation: cheaper,
     #: but then the refined features, which only matter to later frames, get no gradient).
@@ -82,6 +116,8 @@ class RefinerTrainConfig:
     num_scenes: int = 16
     #: Validation scenes: the next val_scenes seeds (still training-range seeds, never trained on).
     val_scenes: int = 2
+    #: Folder caching the loaded frames of each sequence ("" = no cache).
+    cache_dir: str = ".cache/refiner_scenes"
     #: Explicit training / validation sequences (paths or specs); when set they replace the seeds.
     data: list[str] = field(default_factory=list)
     val_data: list[str] = field(default_factory=list)
@@ -159,12 +195,29 @@ class CachedFrame:
     predicted: dict[int, Gaussians]
 
 
+def sequence_frames(spec: str, config: RefinerTrainConfig) -> list[Frame]:
+    """The first frames_per_scene frames of a sequence at width x height, cached on disk
+    under cache_dir (the synthetic renderer is the slow part of loading)."""
+    cache = None
+    if config.cache_dir:
+        key = hashlib.sha1(f"{spec}|{config.width}x{config.height}|{config.frames_per_scene}".encode()).hexdigest()[:16]
+        cache = Path(config.cache_dir) / f"{key}.pt"
+        if cache.is_file():
+            return [Frame(**d) for d in torch.load(cache, weights_only=False)]
+    seq = open_sequence(spec, width=config.width, height=config.height)
+    frames = [seq[i] for i in range(min(len(seq), config.frames_per_scene))]
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(cache.name + f".tmp{os.getpid()}")
+        torch.save([{f.name: getattr(fr, f.name) for f in dataclasses.fields(Frame)} for fr in frames], tmp)
+        tmp.replace(cache)
+    return frames
+
+
 def load_scene(spec: str, predictor: Predictor, config: RefinerTrainConfig, device: torch.device) -> list[CachedFrame]:
     """Frames of one sequence with the frozen predictor's Gaussians at every configured stage."""
-    seq = open_sequence(spec, width=config.width, height=config.height)
     frames = []
-    for i in range(min(len(seq), config.frames_per_scene)):
-        f = seq[i]
+    for i, f in enumerate(sequence_frames(spec, config)):
         if f.T_world_camera is None:
             raise GS4Error(f"{spec}: frame {i} has no pose; the refiner trains on posed sequences")
         pred = {s: predictor.predict(f, stage=s, T_world_camera=f.T_world_camera).to(device) for s in config.stages}
@@ -257,8 +310,7 @@ def window_loss(
         new_map, refined = map_step(map_g, frame.predicted[stage], frame, refiner, config.mapper)
         earlier = window[:t]
         views = [frame] + rng.sample(earlier, min(config.past_views, len(earlier)))
-        terms = rendering_losses(new_map.means, new_map.quats, new_map.scales, new_map.opacities, new_map.colors, new_map.sem_logits,
-                                 _targets(views), config.loss, backend=config.mapper.render_backend)
+        terms = rendering_loss(new_map, _targets(views), config.loss, backend=config.mapper.render_backend)
         total = terms["total"]
         if config.opacity_reg > 0 and len(refined):
             terms["opacity_l1"] = refined.opacities.mean()
@@ -291,7 +343,6 @@ def sample_window(scenes: list[list[CachedFrame]], length: int, config: RefinerT
 def validate(scenes: list[list[CachedFrame]], refiner: GaussianRefinementNetwork, config: RefinerTrainConfig) -> dict[str, float]:
     """PSNR of refined vs prediction-only mapping over fixed 8-frame windows of the validation scenes."""
     from gs4.metrics import psnr
-    from gs4.train.losses import render_views
 
     out = {"val_psnr": [], "val_psnr_pred_only": []}
     length = max(config.schedule)
@@ -395,7 +446,7 @@ def train(config: RefinerTrainConfig, *, resume: bool = True, config_path: str |
                 save_checkpoint(last, {"model": refiner.state_dict(), "optimizer": opt.state_dict(), "step": step, "rng": rng_state(),
                                        "py_rng": rng.getstate(), "config_path": config_path})
                 save_refiner(out / "refiner.pt", refiner, {"step": step})
-                plot_curves(log.read(), out / "curve.png", ("total", "rgb_mse", "depth_l1", "semantic_ce", "val_psnr", "val_psnr_gain", "gaussians"),
+                plot_curves(log.read(), out / "curve.png", ("total", "rgb_l1", "depth_l1", "semantic_ce", "opacity_l1", "val_psnr", "val_psnr_gain", "gaussians"),
                             title="Gaussian Refinement Network")
         bar.close()
         return out / "refiner.pt"

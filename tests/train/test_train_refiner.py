@@ -89,6 +89,7 @@ def tiny_config(scene: Path, predictor_ckpt: Path, out: Path, **kw) -> RefinerTr
         checkpoint_every=2,
         log_every=1,
         out_dir=str(out),
+        cache_dir=str(out / "cache"),
     )
     base.update(kw)
     return RefinerTrainConfig(**base)
@@ -173,6 +174,7 @@ def test_cli_with_yaml_config_and_overrides(scene, predictor_ckpt, tmp_path):
                 "phase_steps": [1],
                 "frame_gap_max": 1,
                 "val_every": 1,
+                "cache_dir": str(tmp_path / "cache"),
             }
         )
     )
@@ -212,6 +214,7 @@ def test_torchrun_two_cpu_processes(scene, predictor_ckpt, tmp_path):
         "log_every": 1,
         "threads": 1,
         "out_dir": str(tmp_path / "ddp"),
+        "cache_dir": "",
     }
     cfg_path.write_text(yaml.safe_dump(cfg))
     env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1"}
@@ -220,3 +223,19 @@ def test_torchrun_two_cpu_processes(scene, predictor_ckpt, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     assert torch.load(tmp_path / "ddp" / "last.pt", weights_only=False)["step"] == 2
     assert len((tmp_path / "ddp" / "log.jsonl").read_text().splitlines()) == 2
+
+
+def test_frame_cache_round_trip(scene, predictor_ckpt, tmp_path):
+    from gs4.train.refiner import sequence_frames
+
+    cfg = tiny_config(scene, predictor_ckpt, tmp_path)
+    first = sequence_frames(str(scene), cfg)
+    files = list((tmp_path / "cache").glob("*.pt"))
+    assert len(files) == 1
+    again = sequence_frames(str(scene), cfg)
+    assert len(first) == len(again) == 8
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_array_equal(a.T_world_camera, b.T_world_camera)
