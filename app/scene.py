@@ -229,6 +229,12 @@ class SceneSync:
             for c in self._chunks.values():
                 c.colour_words.pop("Age", None)
 
+    @property
+    def camera_fov(self) -> float:
+        """Vertical field of view of the sequence's camera, radians."""
+        with self._lock:
+            return self._camera_model[0]
+
     def set_camera_model(self, K: np.ndarray, width: int, height: int) -> None:
         """Intrinsics of the frustums. K [3, 3]."""
         assert K.shape == (3, 3), K.shape

@@ -99,6 +99,7 @@ class ViewerPublisher:
         eye = t - 0.5 * forward - 0.2 * down
         for client in self._server.get_clients().values():
             with client.atomic():
+                client.camera.fov = self._scene.camera_fov
                 client.camera.position = eye
                 client.camera.look_at = t + forward
 

@@ -96,6 +96,12 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             page.goto(app.url)
             client = wait(lambda: next(iter(app.server.get_clients().values()), None), what="the browser to connect")
 
+            # viser 1.1.1's get_render(fov=...) draws with the tab's own camera fov: set it first.
+            client.camera.fov = fov
+            client.camera.position = position
+            client.camera.wxyz = wxyz
+            wait(lambda: abs(client.camera.fov - fov) < 1e-3, what="the camera to take the fov")
+
             def render():
                 return client.get_render(120, 160, wxyz=wxyz, position=position, fov=fov, timeout=20.0).astype(np.float32)
 
@@ -109,6 +115,13 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             n_splats = app.scene.num_splats
             assert 0 < n_splats <= 10_000
             rgb_render = render_until(render, lambda r: np.abs(r - empty).mean() > 5.0, "splats in the render")
+
+            # Layers: hiding the Gaussians changes the render, showing them brings it back.
+            page.get_by_text("Gaussians", exact=True).click()
+            wait(lambda: not app.scene.layer_visible("splats"), what="the layer toggle")
+            render_until(render, lambda r: np.abs(r - rgb_render).mean() > 3.0, "the splats to disappear")
+            page.get_by_text("Gaussians", exact=True).click()
+            render_until(render, lambda r: np.abs(r - rgb_render).mean() < 1.5, "the splats to come back")
 
             # Colour mode: the render changes.
             page.get_by_label("Colour").click()
