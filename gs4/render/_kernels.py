@@ -6,8 +6,10 @@ Gaussian in a view (``g = v * N + n``). Pixel ``(i, j)`` (row, column) has its c
 at ``(j + 0.5, i + 0.5)``, as in gsplat.
 
 The rasteriser visits, for each 16x16 tile, its Gaussians front to back and, for each
-Gaussian, only the pixels of each row whose Mahalanobis distance puts the Gaussian's
-alpha at or above 1/255 (the row's span of the ellipse ``d^T Sigma^-1 d <= 2 ln(255 o)``).
+Gaussian, only the pixels of the box around its alpha >= 1/255 ellipse
+(``d^T Sigma^-1 d <= 2 ln(255 o)``) inside the tile, getting exp(-sigma) there from
+multiplicative recurrences (``_rect_setup``); when the box is a poor fit (a long thin
+ellipse) it walks each row's exact span of the ellipse instead (``_row_span``).
 Per-pixel arithmetic then follows gsplat (alpha clamp 0.999, skip below 1/255, stop
 before the Gaussian that takes transmittance to 1e-4 or below), so the result is the
 same as a naive loop over every pixel and every Gaussian. exp(-sigma) is stepped along
@@ -34,6 +36,7 @@ _SPAN_REL = 1e-7
 _SPAN_ABS = 1e-7
 # No nnan/ninf: inputs are checked finite, and the flags would let LLVM drop checks.
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_RECT_SIGMA_MAX = 40.0
 N_GRAD_G = 6  # per (view, Gaussian): mean2d x, y, conic a, b, c, depth
 
 
@@ -158,6 +161,37 @@ def _row_exp(j0, mx, dy, a, b, c):
     return math.exp(-sigma), math.exp(-(a * dx + 0.5 * a + b * dy))
 
 
+@njit(inline="always")
+def _rect_setup(xs, xe, i0, i1, mx, my, a, b, c):
+    """Recurrences of exp(-sigma) over the pixel rectangle [xs, xe] x [i0, i1].
+
+    Returns (ok, v_row, v_step, h_step, v_decay, h_decay): exp(-sigma) at (xs, i0), its
+    ratio to the next row, the ratio from column xs to xs + 1 on row i0, and the factors
+    by which those two ratios change from one row to the next. ok is False when sigma
+    exceeds 40 at a corner (a long thin ellipse in a large box), where the products
+    could lose range; the caller then walks the exact row spans instead.
+    """
+    dx0 = xs + 0.5 - mx
+    dx1 = xe + 0.5 - mx
+    dy0 = i0 + 0.5 - my
+    dy1 = i1 + 0.5 - my
+    s00 = 0.5 * (a * dx0 * dx0 + c * dy0 * dy0) + b * dx0 * dy0
+    s01 = 0.5 * (a * dx1 * dx1 + c * dy0 * dy0) + b * dx1 * dy0
+    s10 = 0.5 * (a * dx0 * dx0 + c * dy1 * dy1) + b * dx0 * dy1
+    s11 = 0.5 * (a * dx1 * dx1 + c * dy1 * dy1) + b * dx1 * dy1
+    ok = max(max(s00, s01), max(s10, s11)) < _RECT_SIGMA_MAX
+    if not ok:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    return (
+        True,
+        math.exp(-s00),
+        math.exp(-(c * dy0 + 0.5 * c + b * dx0)),
+        math.exp(-(a * dx0 + 0.5 * a + b * dy0)),
+        math.exp(-c),
+        math.exp(-b),
+    )
+
+
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_forward(
     tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
@@ -205,12 +239,24 @@ def rasterize_forward(
             decay = math.exp(-a)
             i0 = max(bounds[g, 2], y0)
             i1 = min(bounds[g, 3], y1)
+            xs = max(bounds[g, 0], x0)
+            xe = min(bounds[g, 1], x1)
+            rect, v_row, v_step, h_step, v_decay, h_decay = _rect_setup(xs, xe, i0, i1, mx, my, a, b, c)
             for i in range(i0, i1 + 1):
-                j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
-                if j0 > j1:
-                    continue
+                if rect:
+                    j0 = xs
+                    j1 = xe
+                    vis = v_row
+                    step = h_step
+                    v_row *= v_step
+                    v_step *= v_decay
+                    h_step *= h_decay
+                else:
+                    j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                    if j0 > j1:
+                        continue
+                    vis, step = _row_exp(j0, mx, dy, a, b, c)
                 row = (i - y0) * tile_size - x0
-                vis, step = _row_exp(j0, mx, dy, a, b, c)
                 for j in range(j0, j1 + 1):
                     p = row + j
                     vis_here = vis
@@ -319,12 +365,25 @@ def rasterize_backward(
             touched = False
             i0 = max(bounds[g, 2], y0)
             i1 = min(bounds[g, 3], y1)
+            xs = max(bounds[g, 0], x0)
+            xe = min(bounds[g, 1], x1)
+            rect, v_row, v_step, h_step, v_decay, h_decay = _rect_setup(xs, xe, i0, i1, mx, my, a, b, c)
             for i in range(i0, i1 + 1):
-                j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
-                if j0 > j1:
-                    continue
+                if rect:
+                    j0 = xs
+                    j1 = xe
+                    dy = i + 0.5 - my
+                    vis_next = v_row
+                    step = h_step
+                    v_row *= v_step
+                    v_step *= v_decay
+                    h_step *= h_decay
+                else:
+                    j0, j1, dy = _row_span(i, my, mx, a, b, c, rs, x0, x1)
+                    if j0 > j1:
+                        continue
+                    vis_next, step = _row_exp(j0, mx, dy, a, b, c)
                 row = (i - y0) * tile_size - x0
-                vis_next, step = _row_exp(j0, mx, dy, a, b, c)
                 for j in range(j0, j1 + 1):
                     p = row + j
                     vis = vis_next
