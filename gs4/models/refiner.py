@@ -57,8 +57,8 @@ class RefinerConfig:
 
 
 # Per-Gaussian input: features F + colour 3 + log-scale 3 + unit quaternion 4 + opacity
-# logit 1 + is-new 1 + refine fraction 1 + log neighbourhood scale 1.
-_EXTRA_INPUTS = 14
+# logit 1 + is-new 1 + is-context 1 + refine fraction 1 + log neighbourhood scale 1.
+_EXTRA_INPUTS = 15
 _HEAD_OUT = 3 + 3 + 4 + 1  # d_colour, d_log_scale, d_quat, d_opacity_logit
 
 
@@ -78,8 +78,8 @@ class GaussianRefinementNetwork(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
-    def deltas(self, g: Gaussians, is_new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw head outputs. g: N Gaussians; is_new: [N] bool.
+    def deltas(self, g: Gaussians, is_new: torch.Tensor, is_context: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw head outputs. g: N Gaussians; is_new: [N] bool; is_context: [N] bool or None.
 
         Returns (deltas [N, 11]: d_colour 3, d_log_scale 3, d_quat 4, d_opacity 1;
         d_features [N, F]).
@@ -89,6 +89,9 @@ class GaussianRefinementNetwork(nn.Module):
         if g.feature_dim != c.feature_dim:
             raise ConfigError(f"GaussianRefinementNetwork: Gaussians have F={g.feature_dim}, the refiner expects F={c.feature_dim}")
         assert is_new.shape == (n,), (is_new.shape, n)
+        if is_context is None:
+            is_context = torch.zeros_like(is_new)
+        assert is_context.shape == (n,), (is_context.shape, n)
         nbr = knn_indices(g.means, c.knn, workers=c.knn_workers)  # [N, k]
         scale = neighbour_scale(g.means, nbr)  # [N]
         quat = g.quats / g.quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -99,19 +102,23 @@ class GaussianRefinementNetwork(nn.Module):
                 quat,
                 g.opacity_logits[:, None],
                 is_new.to(g.means.dtype)[:, None],
+                is_context.to(g.means.dtype)[:, None],
                 (g.refine_count.to(g.means.dtype) / c.max_refinements)[:, None],
                 scale.log()[:, None],
             ],
             dim=-1,
-        )  # [N, 14]
+        )  # [N, 15]
         x = self.embed(torch.cat([g.features, extra], dim=-1))  # [N, D]
         for block in self.blocks:
             x = block(x, g.means, nbr, scale)
         x = self.norm(x)
         return self.head(x), self.feature_head(x)
 
-    def forward(self, g: Gaussians, is_new: torch.Tensor) -> Gaussians:
-        """Refine N Gaussians. g: N Gaussians; is_new: [N] bool (inserted this frame).
+    def forward(self, g: Gaussians, is_new: torch.Tensor, context: Gaussians | None = None) -> Gaussians:
+        """Refine N Gaussians. g: N Gaussians; is_new: [N] bool (inserted this frame);
+        context: M more Gaussians that take part in the attention but are not refined (the
+        new frame's predictions over already-mapped pixels: they bring the new observation
+        to the map Gaussians there), or None.
 
         Returns N refined Gaussians (differentiable w.r.t. the network and g's float
         fields); means, class logits, refine_count and frame_id are carried unchanged —
@@ -120,7 +127,14 @@ class GaussianRefinementNetwork(nn.Module):
         if len(g) == 0:
             return g
         c = self.config
-        d, d_feat = self.deltas(g, is_new)
+        n = len(g)
+        if context is not None and len(context):
+            tokens = Gaussians.cat([g, context.to(g.means.device)])
+            ones = torch.ones(len(context), dtype=torch.bool, device=g.means.device)
+            d, d_feat = self.deltas(tokens, torch.cat([is_new, ones]), torch.cat([torch.zeros_like(is_new), ones]))
+            d, d_feat = d[:n], d_feat[:n]
+        else:
+            d, d_feat = self.deltas(g, is_new)
         d_color, d_scale, d_quat, d_opacity = d.split([3, 3, 4, 1], dim=-1)
         quat = g.quats / g.quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         colors = (g.colors + c.max_delta_color * torch.tanh(d_color)).clamp(0.0, 1.0)

@@ -10,7 +10,8 @@ Once per frame, after prediction, :meth:`Mapper.integrate`:
 2. **Refinement.** The map Gaussians visible in the frame (projecting inside the image,
    in front of the camera and not behind the observed surface by more than
    ``visibility_margin``) that are not frozen (``refine_count < max_refinements``),
-   together with the inserted ones, go through the Gaussian Refinement Network; their
+   together with the inserted ones (and, as attention context only, the frame's other
+   predictions), go through the Gaussian Refinement Network; their
    colours, scales, rotations, opacities and features are written back in place and their
    ``refine_count`` goes up by one.
 3. **Pruning.** Gaussians whose opacity is below ``prune_opacity`` are removed.
@@ -60,6 +61,9 @@ class MapperConfig:
     prune_opacity: float = 0.005  # prune Gaussians whose opacity is below this
     max_refinements: int = 8  # U: a Gaussian refined this many times is frozen
     covisibility_downsample: int = 2  # render the silhouette at 1/this resolution (1 = full)
+    #: Give the refiner the frame's predictions over already-mapped pixels as attention
+    #: context (not inserted): the map Gaussians there then see the new observation.
+    refine_context: bool = True
     max_refine_gaussians: int = 0  # cap on Gaussians sent to the refiner per frame (0 = no cap; least refined first)
     near_plane: float = 0.01
     render_backend: str = "auto"
@@ -286,7 +290,8 @@ class Mapper:
                 idx, is_new = idx[order], is_new[order]
             if idx.numel():
                 subset = self.map.view().select(idx)
-                out = dataclasses.replace(self.refiner(subset, is_new), refine_count=subset.refine_count + 1)
+                context = predicted.select(~insert) if cfg.refine_context else None
+                out = dataclasses.replace(self.refiner(subset, is_new, context), refine_count=subset.refine_count + 1)
                 self.map.update(idx, out)
                 touched.append(subset.frame_id)
                 refined = int(idx.numel())

@@ -275,7 +275,8 @@ def map_step(
     vis = visible_mask(map_g.means, frame.depth, map_depth, frame.K, frame.T_world_camera, config) & (map_g.refine_count < config.max_refinements)
     subset = Gaussians.cat([map_g.select(vis), new])
     is_new = torch.cat([torch.zeros(int(vis.sum()), dtype=torch.bool, device=subset.means.device), torch.ones(len(new), dtype=torch.bool, device=subset.means.device)])
-    refined = dataclasses.replace(refiner(subset, is_new), refine_count=subset.refine_count + 1)
+    context = predicted.select(~ins) if config.refine_context else None
+    refined = dataclasses.replace(refiner(subset, is_new, context), refine_count=subset.refine_count + 1)
     return Gaussians.cat([map_g.select(~vis), refined]), refined
 
 

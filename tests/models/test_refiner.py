@@ -187,3 +187,21 @@ def test_refiner_outputs_finite_on_degenerate_input():
     for name in ("colors", "log_scales", "quats", "opacity_logits", "features"):
         assert torch.isfinite(getattr(out, name)).all(), name
     assert np.isfinite(model(random_gaussians(1), torch.ones(1, dtype=torch.bool)).colors.detach().numpy()).all()
+
+
+def test_context_tokens_inform_but_are_not_refined():
+    model = GaussianRefinementNetwork(small_config()).eval()
+    randomise_heads(model)
+    g = random_gaussians(40)
+    ctx = random_gaussians(30, seed=9)
+    is_new = torch.zeros(40, dtype=torch.bool)
+    with torch.no_grad():
+        plain = model(g, is_new)
+        empty = model(g, is_new, ctx.select(torch.zeros(30, dtype=torch.bool)))
+        with_ctx = model(g, is_new, ctx)
+        far = model(g, is_new, Gaussians(**{**ctx.__dict__, "means": ctx.means + 100.0}))
+    assert len(with_ctx) == 40
+    torch.testing.assert_close(plain.colors, empty.colors)
+    assert (plain.colors - with_ctx.colors).abs().max() > 1e-4
+    # Context far away is in nobody's neighbourhood: same result as without it.
+    torch.testing.assert_close(plain.colors, far.colors)
