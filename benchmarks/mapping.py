@@ -50,7 +50,7 @@ def render_frame(g: Gaussians, frame: Frame, T_world_camera: np.ndarray) -> tupl
     return out[0, :, :, :3], depth, alpha, out[0, :, :, 3:]
 
 
-def evaluate(g: Gaussians, seq: Sequence, poses: dict[int, np.ndarray], every: int) -> dict[str, float]:
+def evaluate(g: Gaussians, seq: list[Frame], poses: dict[int, np.ndarray], every: int) -> dict[str, float]:
     """Mean PSNR / SSIM / depth L1 (cm) and 2D mIoU of the map rendered at every ``every``-th frame."""
     ps, ss, dl = [], [], []
     conf = None
@@ -73,7 +73,7 @@ def evaluate(g: Gaussians, seq: Sequence, poses: dict[int, np.ndarray], every: i
 
 
 def run_mapping(
-    seq: Sequence,
+    seq: list[Frame],
     predictor: Predictor,
     refiner: GaussianRefinementNetwork | None,
     poses: dict[int, np.ndarray],
@@ -98,15 +98,15 @@ def run_mapping(
     return gmap, {k: v / len(poses) for k, v in totals.items()}
 
 
-def sequence_poses(seq: Sequence, n: int | None = None) -> dict[int, np.ndarray]:
-    """Ground-truth / reference T_world_camera [4, 4] of the first n frames (all by default)."""
+def load_frames(seq: Sequence, n: int) -> tuple[list[Frame], dict[int, np.ndarray]]:
+    """The first n frames (loaded once) and their ground-truth / reference T_world_camera [4, 4]."""
+    frames = [seq[i] for i in range(min(n, len(seq)))]
     poses = {}
-    for i in range(len(seq) if n is None else n):
-        T = seq[i].T_world_camera
-        if T is None:
+    for i, f in enumerate(frames):
+        if f.T_world_camera is None:
             raise SystemExit(f"{seq.name}: frame {i} has no ground-truth / reference pose")
-        poses[i] = T
-    return poses
+        poses[i] = f.T_world_camera
+    return frames, poses
 
 
 def cmd_ablation(args: argparse.Namespace, predictor: Predictor, refiner: GaussianRefinementNetwork) -> dict:
@@ -115,7 +115,7 @@ def cmd_ablation(args: argparse.Namespace, predictor: Predictor, refiner: Gaussi
     for spec in args.data:
         seq = open_sequence(spec, width=args.width, height=args.height)
         n = min(args.frames or len(seq), len(seq))
-        poses = sequence_poses(seq, n)
+        seq, poses = load_frames(seq, n)
         rows = {}
         print(f"\n## {spec} ({n} frames, {args.width}x{args.height}, stage {args.stage}, every {args.every}th frame evaluated)")
         print("| setting | PSNR | SSIM | depth L1 (cm) | mIoU | Gaussians | s/frame mapping |")
@@ -155,7 +155,7 @@ def cmd_timing(args: argparse.Namespace, predictor: Predictor, refiner: Gaussian
     seq = open_sequence(args.data[0], width=args.width, height=args.height)
     cfg = MapperConfig()
     warm = min(len(seq) - args.repeats, args.warm_frames)
-    poses = sequence_poses(seq, warm + args.repeats)
+    seq, poses = load_frames(seq, warm + args.repeats)
     gmap = GaussianMap(predictor.num_classes, predictor.feature_dim)
     mapper = Mapper(cfg, refiner, gmap)
     for i in range(warm):
