@@ -1,0 +1,224 @@
+"""Synthetic-scene benchmark: generation speed, variety, closeness to real depth, paths.
+
+    OMP_WAIT_POLICY=PASSIVE python benchmarks/synth.py [--freq-scenes 200] [--out docs/synthetic]
+
+Prints and writes under --out:
+- generation speed (frames/s, noise and shadows on) at 320x240 and 640x480 in one process
+  with one ray-casting thread, and end to end with ``write_dataset`` on --workers processes,
+  extrapolated to 200 scenes x 100 frames;
+- the class-frequency table over --freq-scenes training scenes (share of scenes where each
+  class is seen in at least one of every 10th frame of a 100-frame path, 320x240 labels);
+- a contact sheet of 24 random frames (RGB | depth | labels), ``contact_sheet.png``;
+- depth-missing fractions and depth histograms of noisy synthetic frames (640x480) beside
+  the ICL-NUIM and TUM samples in ../shared/data, ``depth_histograms.png``;
+- per-frame camera motion statistics.
+The figures go to ``README.md`` in --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from gs4.data import open_sequence
+from gs4.data.classes import SCANNET20_CLASSES, colorize_labels
+from gs4.data.synthetic import open_synthetic, write_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def speed(width: int, height: int, frames: int, seeds: list[int]) -> tuple[float, float]:
+    """(frames/s rendering only, seconds per scene build) in this process, one ray-casting thread."""
+    total, n, build = 0.0, 0, 0.0
+    for seed in seeds:
+        seq = open_synthetic(f"seed={seed},frames={frames},width={width},height={height},threads=1")
+        t0 = time.perf_counter()
+        seq[0]
+        build += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i in range(1, frames):
+            seq[i]
+        total += time.perf_counter() - t0
+        n += frames - 1
+    return n / total, build / len(seeds)
+
+
+def _presence(seed: int) -> tuple[np.ndarray, str]:
+    seq = open_synthetic(f"seed={seed},frames=100,threads=1")
+    seen = np.zeros(20, dtype=bool)
+    for i in range(0, 100, 10):
+        lab = seq.labels_at(i, 320, 240)
+        ids, counts = np.unique(lab, return_counts=True)
+        for c, k in zip(ids, counts):
+            if c < 20 and k >= 20:
+                seen[c] = True
+    return seen.astype(np.float64), seq.room
+
+
+def class_frequency(scenes: int, workers: int) -> tuple[np.ndarray, dict]:
+    with mp.get_context("spawn").Pool(workers) as pool:
+        results = pool.map(_presence, range(scenes), chunksize=4)
+    table = np.stack([r[0] for r in results])
+    rooms: dict[str, int] = {}
+    for _, room in results:
+        rooms[room] = rooms.get(room, 0) + 1
+    return table.mean(0), rooms
+
+
+def depth_frames_synthetic(n_scenes: int) -> list[np.ndarray]:
+    out = []
+    for seed in range(500, 500 + n_scenes):
+        seq = open_synthetic(f"seed={seed},frames=100,width=640,height=480,threads=0")
+        for i in (10, 50, 90):
+            out.append(seq[i].depth)
+    return out
+
+
+def depth_frames_real() -> dict[str, list[np.ndarray]]:
+    real: dict[str, list[np.ndarray]] = {}
+    micro = SHARED / "icl_livingroom1_micro"
+    if micro.is_dir():
+        seq = open_sequence(micro)
+        real["ICL living room 1 (clean)"] = [seq[i].depth for i in range(0, len(seq), 10)]
+    noisy = SHARED / "icl_livingroom1_noisy5"
+    if noisy.is_dir():
+        seq = open_sequence(noisy)
+        real["ICL living room 1 (noisy)"] = [seq[i].depth for i in range(len(seq))]
+    tum = SHARED / "single_frames" / "TUM_depth.png"
+    if tum.is_file():
+        real["TUM fr (Kinect v1)"] = [cv2.imread(str(tum), cv2.IMREAD_UNCHANGED).astype(np.float32) / 5000.0]
+    return real
+
+
+def depth_stats(frames: list[np.ndarray]) -> dict:
+    d = np.concatenate([f.ravel() for f in frames])
+    valid = d[d > 0]
+    return {
+        "missing": float((d == 0).mean()),
+        "median": float(np.median(valid)) if len(valid) else float("nan"),
+        "p5": float(np.percentile(valid, 5)) if len(valid) else float("nan"),
+        "p95": float(np.percentile(valid, 95)) if len(valid) else float("nan"),
+        "values": valid,
+    }
+
+
+def contact_sheet(path: Path, n: int = 24, seed: int = 12345) -> None:
+    rng = np.random.default_rng(seed)
+    tiles = []
+    for _ in range(n):
+        s = int(rng.integers(0, 100_000))
+        seq = open_synthetic(f"seed={s},frames=100,threads=0")
+        f = seq[int(rng.integers(0, 100))]
+        rgb = (f.rgb * 255).astype(np.uint8)
+        d = (np.clip(f.depth / 6.0, 0, 1) * 255).astype(np.uint8)
+        dc = cv2.applyColorMap(d, cv2.COLORMAP_TURBO)[..., ::-1].copy()
+        dc[f.depth == 0] = 0
+        lab = colorize_labels(f.labels)
+        tile = np.concatenate([rgb, dc, lab], 1)
+        cv2.putText(tile, f"{seq.room} seed {s}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    rows = [np.concatenate(tiles[i : i + 2], 1) for i in range(0, n, 2)]
+    sheet = np.concatenate(rows, 0)
+    sheet = cv2.resize(sheet, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), sheet[..., ::-1])
+
+
+def motion_stats(seeds: list[int]) -> dict:
+    steps, angs = [], []
+    for s in seeds:
+        T = open_synthetic(f"seed={s},frames=300,width=32,height=24").path.all_T_world_camera()
+        steps.append(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1))
+        R = np.einsum("nji,njk->nik", T[:-1, :3, :3], T[1:, :3, :3])
+        angs.append(np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1))))
+    st, an = np.concatenate(steps) * 100, np.concatenate(angs)
+    return {"cm": np.percentile(st, [5, 50, 95, 99]), "deg": np.percentile(an, [5, 50, 95, 99])}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--freq-scenes", type=int, default=200)
+    ap.add_argument("--speed-scenes", type=int, default=3)
+    ap.add_argument("--write-scenes", type=int, default=4)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--depth-scenes", type=int, default=10)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "synthetic"))
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["# Synthetic scenes: measured figures", "", f"Generated by `benchmarks/synth.py` on {os.cpu_count()} cores; load average at start {os.getloadavg()[0]:.1f} (the box is shared, so times are upper bounds).", ""]
+
+    print("== generation speed (noise + shadows on, one process, one ray-casting thread)", flush=True)
+    lines += ["## Generation speed (noise and shadows on)", "", "| resolution | frames/s, 1 process | scene build s |", "| --- | --- | --- |"]
+    for w, h in ((320, 240), (640, 480)):
+        fps, build = speed(w, h, 30, list(range(900, 900 + args.speed_scenes)))
+        print(f"{w}x{h}: {fps:.1f} frames/s per process, scene build {build:.2f} s", flush=True)
+        lines.append(f"| {w}x{h} | {fps:.1f} | {build:.2f} |")
+    tmp = Path(tempfile.mkdtemp(prefix="gs4synth_"))
+    try:
+        t0 = time.perf_counter()
+        write_dataset(tmp, scenes=args.write_scenes, frames=100, width=320, height=240, workers=args.workers, first_seed=700)
+        secs = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    rate = args.write_scenes * 100 / secs
+    est = 200 * 100 / rate / 60
+    print(f"write_dataset {args.write_scenes} x 100 frames 320x240 on {args.workers} workers: {secs:.1f} s = {rate:.1f} frames/s -> 200 x 100 in {est:.1f} min", flush=True)
+    lines += ["", f"`write_dataset` end to end (PNG files, {args.workers} worker processes): {args.write_scenes} scenes x 100 frames at 320x240 in {secs:.1f} s = **{rate:.1f} frames/s**, so 200 scenes x 100 frames take about **{est:.0f} min** (target < 30).", ""]
+
+    print("== camera motion", flush=True)
+    ms = motion_stats(list(range(20)))
+    print(f"translation cm/frame p5/50/95/99: {np.round(ms['cm'], 2)}; rotation deg/frame: {np.round(ms['deg'], 2)}", flush=True)
+    lines += ["## Camera motion per frame (20 paths x 300 frames, 30 fps)", "", "| | p5 | median | p95 | p99 |", "| --- | --- | --- | --- | --- |"]
+    lines.append("| translation (cm) | " + " | ".join(f"{v:.2f}" for v in ms["cm"]) + " |")
+    lines.append("| rotation (deg) | " + " | ".join(f"{v:.2f}" for v in ms["deg"]) + " |")
+    lines.append("")
+
+    print(f"== class frequency over {args.freq_scenes} scenes", flush=True)
+    t0 = time.perf_counter()
+    freq, rooms = class_frequency(args.freq_scenes, args.workers)
+    print(f"({time.perf_counter() - t0:.0f} s) rooms: {rooms}", flush=True)
+    lines += [f"## Class frequency over {args.freq_scenes} training scenes (seeds 0..{args.freq_scenes - 1})", "", "Share of scenes in which the class covers >= 20 pixels in at least one of frames 0, 10, ..., 90 (320x240).", "", "| class | scenes |", "| --- | --- |"]
+    for name, f in zip(SCANNET20_CLASSES, freq):
+        print(f"{name:16s} {100 * f:5.1f} %")
+        lines.append(f"| {name} | {100 * f:.1f} % |")
+    lines += ["", "Room types drawn: " + ", ".join(f"{k} {v}" for k, v in sorted(rooms.items())), ""]
+
+    print("== contact sheet", flush=True)
+    contact_sheet(out / "contact_sheet.png")
+    lines += ["## Contact sheet", "", "24 random frames (RGB | noisy depth, black = missing | labels): `contact_sheet.png`.", ""]
+
+    print("== depth vs real data", flush=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sets = {"synthetic (noisy, 640x480)": depth_frames_synthetic(args.depth_scenes)}
+    sets.update(depth_frames_real())
+    lines += ["## Depth against the real samples in ../shared/data", "", "| data | frames | missing | median m | p5 m | p95 m |", "| --- | --- | --- | --- | --- | --- |"]
+    fig, axes = plt.subplots(1, len(sets), figsize=(4 * len(sets), 3), sharex=True)
+    for ax, (name, frames) in zip(np.atleast_1d(axes), sets.items()):
+        st = depth_stats(frames)
+        print(f"{name:30s} frames {len(frames):3d}  missing {100 * st['missing']:5.1f} %  median {st['median']:.2f} m  p5 {st['p5']:.2f}  p95 {st['p95']:.2f}", flush=True)
+        lines.append(f"| {name} | {len(frames)} | {100 * st['missing']:.1f} % | {st['median']:.2f} | {st['p5']:.2f} | {st['p95']:.2f} |")
+        ax.hist(st["values"], bins=np.linspace(0, 8, 81), density=True, color="tab:blue")
+        ax.set_title(f"{name}\nmissing {100 * st['missing']:.1f} %", fontsize=8)
+        ax.set_xlabel("depth (m)")
+    fig.tight_layout()
+    fig.savefig(out / "depth_histograms.png", dpi=110)
+    lines += ["", "Histograms: `depth_histograms.png`.", ""]
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'README.md'}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Per-pixel numba kernels of the synthetic renderer (one thread each; workers parallelise).
+
+They replace chains of whole-image numpy temporaries: hit decoding, mip-mapped bilinear
+texture lookup, multi-light shading and the projector-shadow (IR shadow) scan.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, fastmath=True)
+def decode_hits(t_hit, prim, normals, dirs, origin, face_class, unlabelled):
+    """t_hit [N], prim [N] uint32, normals [N, 3], dirs [N, 3], origin [3] ->
+    hit [N], depth [N], points [N, 3], normals facing the camera [N, 3], |cos| [N], face [N], labels [N]."""
+    n = t_hit.shape[0]
+    hit = np.zeros(n, np.bool_)
+    depth = np.zeros(n, np.float32)
+    points = np.zeros((n, 3), np.float32)
+    nrm = np.zeros((n, 3), np.float32)
+    cos = np.zeros(n, np.float32)
+    face = np.full(n, -1, np.int64)
+    labels = np.full(n, unlabelled, np.int64)
+    for i in range(n):
+        t = t_hit[i]
+        if not np.isfinite(t):
+            continue
+        hit[i] = True
+        depth[i] = t
+        dx, dy, dz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        points[i, 0] = origin[0] + t * dx
+        points[i, 1] = origin[1] + t * dy
+        points[i, 2] = origin[2] + t * dz
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        dn = nx * dx + ny * dy + nz * dz
+        if dn > 0:
+            nx, ny, nz, dn = -nx, -ny, -nz, -dn
+        nrm[i, 0], nrm[i, 1], nrm[i, 2] = nx, ny, nz
+        cos[i] = -dn / np.sqrt(dx * dx + dy * dy + dz * dz)
+        f = np.int64(prim[i])
+        face[i] = f
+        labels[i] = face_class[f]
+    return hit, depth, points, nrm, cos, face, labels
+
+
+@nb.njit(cache=True, fastmath=True)
+def sample_albedo(hit, face, points, depth, dirs, cos, face_geo, face_mat, tex, offsets, sizes, fx):
+    """Tinted linear albedo [N, 3] and material ids [N] (-1: no hit).
+
+    face_geo [T, 12] = origin, axis_u, axis_v, tint; tex [sum_l M*s_l*s_l, 3] all mip
+    levels flattened; offsets [L] first row of each level; sizes [L] side of each level.
+    """
+    n = hit.shape[0]
+    out = np.zeros((n, 3), np.float32)
+    mat = np.full(n, -1, np.int64)
+    levels = sizes.shape[0]
+    s0 = sizes[0]
+    for i in range(n):
+        if not hit[i]:
+            continue
+        f = face[i]
+        m = face_mat[f]
+        mat[i] = m
+        rx = points[i, 0] - face_geo[f, 0]
+        ry = points[i, 1] - face_geo[f, 1]
+        rz = points[i, 2] - face_geo[f, 2]
+        u = rx * face_geo[f, 3] + ry * face_geo[f, 4] + rz * face_geo[f, 5]
+        v = rx * face_geo[f, 6] + ry * face_geo[f, 7] + rz * face_geo[f, 8]
+        au = np.sqrt(face_geo[f, 3] ** 2 + face_geo[f, 4] ** 2 + face_geo[f, 5] ** 2)
+        dist = depth[i] * np.sqrt(dirs[i, 0] ** 2 + dirs[i, 1] ** 2 + dirs[i, 2] ** 2)
+        fp = dist / fx / max(cos[i], 0.25) * s0 * au
+        lv = 0
+        while lv < levels - 1 and fp >= 2.0:
+            fp *= 0.5
+            lv += 1
+        s = sizes[lv]
+        x = u * s - 0.5
+        y = v * s - 0.5
+        x0 = np.floor(x)
+        y0 = np.floor(y)
+        ax = x - x0
+        ay = y - y0
+        xi = np.int64(x0) % s
+        yi = np.int64(y0) % s
+        xj = (xi + 1) % s
+        yj = (yi + 1) % s
+        base = offsets[lv] + m * s * s
+        for c in range(3):
+            c00 = tex[base + yi * s + xi, c]
+            c01 = tex[base + yi * s + xj, c]
+            c10 = tex[base + yj * s + xi, c]
+            c11 = tex[base + yj * s + xj, c]
+            val = (c00 * (1 - ax) + c01 * ax) * (1 - ay) + (c10 * (1 - ax) + c11 * ax) * ay
+            out[i, c] = val * face_geo[f, 9 + c]
+    return out, mat
+
+
+@nb.njit(cache=True, fastmath=True)
+def shade_pixels(hit, points, normals, albedo, mat, cam, light_pos, light_col, visible, ambient, specular, shininess, emissive):
+    """Linear radiance [N, 3]: hemispherical ambient + Lambert + Blinn-Phong per light + emission.
+
+    light_pos / light_col [L, 3]; visible [L, N] uint8 (0 = in shadow of that light).
+    """
+    n = hit.shape[0]
+    nl = light_pos.shape[0]
+    rad = np.zeros((n, 3), np.float32)
+    for i in range(n):
+        if not hit[i]:
+            continue
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        m = mat[i]
+        vx, vy, vz = cam[0] - px, cam[1] - py, cam[2] - pz
+        vn = np.sqrt(vx * vx + vy * vy + vz * vz) + 1e-9
+        vx, vy, vz = vx / vn, vy / vn, vz / vn
+        amb = 0.75 + 0.25 * nz
+        ir = ambient[0] * amb
+        ig = ambient[1] * amb
+        ib = ambient[2] * amb
+        sr = 0.0
+        sg = 0.0
+        sb = 0.0
+        ks = specular[m]
+        sh = shininess[m]
+        for k in range(nl):
+            if visible[k, i] == 0:
+                continue
+            lx, ly, lz = light_pos[k, 0] - px, light_pos[k, 1] - py, light_pos[k, 2] - pz
+            d2 = lx * lx + ly * ly + lz * lz
+            d = np.sqrt(d2) + 1e-9
+            lx, ly, lz = lx / d, ly / d, lz / d
+            ndl = nx * lx + ny * ly + nz * lz
+            if ndl <= 0:
+                continue
+            w = ndl / (d2 + 0.05)
+            ir += w * light_col[k, 0]
+            ig += w * light_col[k, 1]
+            ib += w * light_col[k, 2]
+            if ks > 0:
+                hx, hy, hz = lx + vx, ly + vy, lz + vz
+                hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-9
+                ndh = (nx * hx + ny * hy + nz * hz) / hn
+                if ndh > 0:
+                    sp = ks * ndh**sh * w
+                    sr += sp * light_col[k, 0]
+                    sg += sp * light_col[k, 1]
+                    sb += sp * light_col[k, 2]
+        e = emissive[m]
+        rad[i, 0] = albedo[i, 0] * (ir + e) + sr
+        rad[i, 1] = albedo[i, 1] * (ig + e) + sg
+        rad[i, 2] = albedo[i, 2] * (ib + e) + sb
+    return rad
+
+
+@nb.njit(cache=True)
+def projector_shadow(depth, fx, cx, baseline):
+    """[H, W] bool: pixels the projector (baseline metres to the camera's +x) cannot light.
+
+    Each row is re-projected into the projector (rectified, same row) and z-buffered there;
+    a pixel is in the IR shadow when something nearer covers its projector column.
+    """
+    h, w = depth.shape
+    out = np.zeros((h, w), np.bool_)
+    zbuf = np.empty(w, np.float64)
+    for r in range(h):
+        zbuf[:] = np.inf
+        for c in range(w):
+            z = depth[r, c]
+            if z <= 0:
+                continue
+            xp = c - fx * baseline / z
+            a = int(np.floor(xp))
+            for k in (a, a + 1):
+                if 0 <= k < w and z < zbuf[k]:
+                    zbuf[k] = z
+        for c in range(w):
+            z = depth[r, c]
+            if z <= 0:
+                continue
+            xp = c - fx * baseline / z
+            k = int(np.floor(xp + 0.5))
+            if 0 <= k < w and zbuf[k] < z * 0.97 - 0.01:
+                out[r, c] = True
+    return out
+
+
+@nb.njit(cache=True, fastmath=True)
+def flow_between(points, hit, Ta, Tb, fx, fy, cx, cy):
+    """[N, 2] pixel displacement of world points [N, 3] from camera Ta to camera Tb (camera-to-world [4, 4])."""
+    n = points.shape[0]
+    out = np.zeros((n, 2), np.float32)
+    for i in range(n):
+        if not hit[i]:
+            continue
+        ua = 0.0
+        va = 0.0
+        ub = 0.0
+        vb = 0.0
+        for which in range(2):
+            T = Ta if which == 0 else Tb
+            dx = points[i, 0] - T[0, 3]
+            dy = points[i, 1] - T[1, 3]
+            dz = points[i, 2] - T[2, 3]
+            x = T[0, 0] * dx + T[1, 0] * dy + T[2, 0] * dz
+            y = T[0, 1] * dx + T[1, 1] * dy + T[2, 1] * dz
+            z = max(T[0, 2] * dx + T[1, 2] * dy + T[2, 2] * dz, 1e-3)
+            if which == 0:
+                ua, va = fx * x / z + cx, fy * y / z + cy
+            else:
+                ub, vb = fx * x / z + cx, fy * y / z + cy
+        out[i, 0] = ub - ua
+        out[i, 1] = vb - va
+    return out
