@@ -61,8 +61,11 @@ class TrackerConfig:
 
     #: ``open3d``: RGB-D odometry + keyframes + loop closure; ``gt``: the dataset's poses.
     kind: Literal["open3d", "gt"] = "open3d"
-    #: Odometry residual: point-to-plane (depth only) or hybrid (depth + intensity).
-    method: Literal["point_to_plane", "hybrid"] = "point_to_plane"
+    #: Odometry residual: hybrid (depth + intensity) or point-to-plane (depth only, ~1.45x
+    #: faster). Point-to-plane slides along planar, noisy scenes (walls, floors): on the
+    #: held-out synthetic sequences with Kinect-like depth it lost 10-30 cm in a few frames
+    #: where hybrid stayed below 1 cm per frame.
+    method: Literal["point_to_plane", "hybrid"] = "hybrid"
     #: Iterations per pyramid level, coarse to fine, for frame-to-keyframe tracking.
     iterations: tuple[int, ...] = (10, 5, 3)
     #: Iterations per level for keyframe-to-keyframe edges and loop-closure checks.

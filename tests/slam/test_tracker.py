@@ -210,3 +210,13 @@ def test_frames_must_come_once_and_with_one_camera(icl_frames):
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):
         make_tracker(TrackerConfig(**overrides))
+
+
+def test_open3d_tracks_a_small_synthetic_sequence_against_ground_truth():
+    seq = open_sequence("synthetic:seed=7,frames=12", width=W, height=H)
+    frames = [seq[i] for i in range(len(seq))]
+    tracker = make_tracker(TrackerConfig())
+    results = [tracker.track(f) for f in frames]
+    assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+    # Ground truth is exact here; 12 frames of hand-held motion with Kinect-like depth noise.
+    assert _ate_cm(tracker, frames) < 1.5
