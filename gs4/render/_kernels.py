@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
 
@@ -32,8 +31,8 @@ ALPHA_MAX = 0.999
 T_MIN = 1e-4
 # Margin on the squared radius of the span, so that floating-point rounding can only
 # make a span wider than the exact per-pixel test (which has the final say).
-_SPAN_REL = 1e-7
-_SPAN_ABS = 1e-7
+_SPAN_REL = 1e-5
+_SPAN_ABS = 1e-6
 # No nnan/ninf: inputs are checked finite, and the flags would let LLVM drop checks.
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 _RECT_SIGMA_MAX = 40.0
@@ -41,12 +40,15 @@ N_GRAD_G = 6  # per (view, Gaussian): mean2d x, y, conic a, b, c, depth
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def pixel_bounds(means2d, conics, opacities, valid, n_gauss, width, height, bounds, radii2):
-    """Inclusive pixel box of every Gaussian's alpha >= 1/255 region, clipped to the image.
+def pixel_bounds(means2d, conics, opacities, depths, valid, n_gauss, width, height, bounds, packed):
+    """Inclusive pixel box of every Gaussian's alpha >= 1/255 region, clipped to the image,
+    and the per-Gaussian record the compositing kernels read.
 
-    means2d [G, 2], conics [G, 3], opacities [N], valid [G] bool.
+    means2d [G, 2], conics [G, 3], opacities [N], depths [G], valid [G] bool.
     Writes bounds [G, 4] int64 (j0, j1, i0, i1; empty when j0 > j1 or i0 > i1) and
-    radii2 [G] float64 (2 ln(255 o), the squared Mahalanobis radius of that region).
+    packed [G, 12] (mx, my, a, b, c, opacity, depth, span radius^2 = 2 ln(255 o) with a
+    margin, j0, j1, i0, i1): one contiguous row per Gaussian, so a tile's random accesses
+    touch one or two cache lines per Gaussian instead of one per array.
     """
     n_all = means2d.shape[0]
     for g in prange(n_all):
@@ -54,7 +56,6 @@ def pixel_bounds(means2d, conics, opacities, valid, n_gauss, width, height, boun
         bounds[g, 1] = -1
         bounds[g, 2] = 0
         bounds[g, 3] = -1
-        radii2[g] = 0.0
         if not valid[g]:
             continue
         o = np.float64(opacities[g % n_gauss])
@@ -82,7 +83,18 @@ def pixel_bounds(means2d, conics, opacities, valid, n_gauss, width, height, boun
         bounds[g, 1] = np.int64(j1)
         bounds[g, 2] = np.int64(i0)
         bounds[g, 3] = np.int64(i1)
-        radii2[g] = rr
+        packed[g, 0] = mx
+        packed[g, 1] = my
+        packed[g, 2] = a
+        packed[g, 3] = b
+        packed[g, 4] = c
+        packed[g, 5] = o
+        packed[g, 6] = depths[g]
+        packed[g, 7] = rs
+        packed[g, 8] = j0
+        packed[g, 9] = j1
+        packed[g, 10] = i0
+        packed[g, 11] = i1
 
 
 @njit(cache=True)
@@ -118,20 +130,23 @@ def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y):
 
 
 @njit(parallel=True, cache=True)
-def sort_tiles(tile_start, pair_gauss, depths):
-    """Sort each tile's list front to back by depths [G] (stable: ties keep Gaussian order)."""
+def sort_tiles(tile_start, pair_gauss, packed, pair_data):
+    """Sort each tile's list front to back by depth (stable: ties keep Gaussian order) and
+    copy each pair's Gaussian record: pair_data [n_pairs, 12] = packed[pair_gauss], so the
+    compositing kernels stream through memory instead of jumping around it."""
     for t in prange(tile_start.shape[0] - 1):
         s = tile_start[t]
         e = tile_start[t + 1]
-        if e - s < 2:
-            continue
         seg = pair_gauss[s:e].copy()
         keys = np.empty(e - s, np.float64)
         for k in range(e - s):
-            keys[k] = depths[seg[k]]
+            keys[k] = packed[seg[k], 6]
         order = np.argsort(keys, kind="mergesort")
         for k in range(e - s):
-            pair_gauss[s + k] = seg[order[k]]
+            g = seg[order[k]]
+            pair_gauss[s + k] = g
+            for f in range(packed.shape[1]):
+                pair_data[s + k, f] = packed[g, f]
 
 
 @njit(inline="always")
@@ -194,13 +209,12 @@ def _rect_setup(xs, xe, i0, i1, mx, my, a, b, c):
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_forward(
-    tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
-    n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    tile_start, pair_gauss, pair_data, colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
     out_colors, out_depths, out_T, out_last, tile_pairs,
 ):
     """Front-to-back compositing of every tile.
 
-    colors [N, D], depths [G]. Writes out_colors [V, H, W, D], out_depths [V, H, W]
+    pair_data [n_pairs, 12] from sort_tiles, colors [N, D]. Writes out_colors [V, H, W, D], out_depths [V, H, W]
     (sum of w z), out_T [V, H, W] final transmittance, out_last [V, H, W] int64 (pair
     index of the last contributing Gaussian, -1 if none) and tile_pairs [V * T] int64
     (pixel-Gaussian pairs that contributed, per tile).
@@ -228,19 +242,19 @@ def rasterize_forward(
         for idx in range(tile_start[t], tile_start[t + 1]):
             g = pair_gauss[idx]
             n = g - v * n_gauss
-            a = np.float64(conics[g, 0])
-            b = np.float64(conics[g, 1])
-            c = np.float64(conics[g, 2])
-            mx = np.float64(means2d[g, 0])
-            my = np.float64(means2d[g, 1])
-            o = np.float64(opacities[n])
-            z = np.float64(depths[g])
-            rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            mx = np.float64(pair_data[idx, 0])
+            my = np.float64(pair_data[idx, 1])
+            a = np.float64(pair_data[idx, 2])
+            b = np.float64(pair_data[idx, 3])
+            c = np.float64(pair_data[idx, 4])
+            o = np.float64(pair_data[idx, 5])
+            z = np.float64(pair_data[idx, 6])
+            rs = np.float64(pair_data[idx, 7])
             decay = math.exp(-a)
-            i0 = max(bounds[g, 2], y0)
-            i1 = min(bounds[g, 3], y1)
-            xs = max(bounds[g, 0], x0)
-            xe = min(bounds[g, 1], x1)
+            xs = max(int(pair_data[idx, 8]), x0)
+            xe = min(int(pair_data[idx, 9]), x1)
+            i0 = max(int(pair_data[idx, 10]), y0)
+            i1 = min(int(pair_data[idx, 11]), y1)
             rect, v_row, v_step, h_step, v_decay, h_decay = _rect_setup(xs, xe, i0, i1, mx, my, a, b, c)
             for i in range(i0, i1 + 1):
                 if rect:
@@ -295,15 +309,16 @@ def rasterize_forward(
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_backward(
-    tile_start, pair_gauss, bounds, radii2, means2d, conics, depths, opacities, colors,
-    n_gauss, width, height, tile_size, tiles_x, tiles_y,
-    out_T, out_last, v_colors, v_alphas, v_depths, grad_g, grad_n,
+    tile_start, pair_gauss, pair_data, colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    out_T, out_last, v_colors, v_alphas, v_depths, pair_grad,
 ):
     """Back-to-front gradient pass (gsplat's algorithm), one tile per task.
 
     v_colors [V, H, W, D], v_alphas [V, H, W], v_depths [V, H, W]: upstream gradients.
-    Adds into grad_g [threads, G, 6] (mean2d x, y, conic a, b, c, depth) and
-    grad_n [threads, N, 1 + D] (opacity, colours); each thread owns its slice.
+    Writes pair_grad [n_pairs, 7 + D] (zero-initialised by the caller): per tile pair the
+    gradients of mean2d x, y, conic a, b, c, depth, opacity and colours. Each pair
+    belongs to one tile, so the writes are race-free and streamed; reduce_pair_grads
+    sums them per Gaussian in a fixed order (deterministic gradients).
     """
     n_tiles = tiles_x * tiles_y
     n_dim = colors.shape[1]
@@ -311,7 +326,6 @@ def rasterize_backward(
     for t in prange(tile_start.shape[0] - 1):
         if tile_start[t] == tile_start[t + 1]:
             continue
-        tid = numba.get_thread_id()
         v = t // n_tiles
         tl = t - v * n_tiles
         ty = tl // tiles_x
@@ -344,14 +358,14 @@ def rasterize_backward(
         for idx in range(max_last, tile_start[t] - 1, -1):
             g = pair_gauss[idx]
             n = g - v * n_gauss
-            a = np.float64(conics[g, 0])
-            b = np.float64(conics[g, 1])
-            c = np.float64(conics[g, 2])
-            mx = np.float64(means2d[g, 0])
-            my = np.float64(means2d[g, 1])
-            o = np.float64(opacities[n])
-            z = np.float64(depths[g])
-            rs = radii2[g] * (1.0 + _SPAN_REL) + _SPAN_ABS
+            mx = np.float64(pair_data[idx, 0])
+            my = np.float64(pair_data[idx, 1])
+            a = np.float64(pair_data[idx, 2])
+            b = np.float64(pair_data[idx, 3])
+            c = np.float64(pair_data[idx, 4])
+            o = np.float64(pair_data[idx, 5])
+            z = np.float64(pair_data[idx, 6])
+            rs = np.float64(pair_data[idx, 7])
             decay = math.exp(-a)
             for k in range(n_dim):
                 g_col[k] = 0.0
@@ -363,10 +377,10 @@ def rasterize_backward(
             g_z = 0.0
             g_o = 0.0
             touched = False
-            i0 = max(bounds[g, 2], y0)
-            i1 = min(bounds[g, 3], y1)
-            xs = max(bounds[g, 0], x0)
-            xe = min(bounds[g, 1], x1)
+            xs = max(int(pair_data[idx, 8]), x0)
+            xe = min(int(pair_data[idx, 9]), x1)
+            i0 = max(int(pair_data[idx, 10]), y0)
+            i1 = min(int(pair_data[idx, 11]), y1)
             rect, v_row, v_step, h_step, v_decay, h_decay = _rect_setup(xs, xe, i0, i1, mx, my, a, b, c)
             for i in range(i0, i1 + 1):
                 if rect:
@@ -422,12 +436,25 @@ def rasterize_backward(
                         g_mx -= v_sigma * (a * dx + b * dy)
                         g_my -= v_sigma * (b * dx + c * dy)
             if touched:
-                grad_g[tid, g, 0] += g_mx
-                grad_g[tid, g, 1] += g_my
-                grad_g[tid, g, 2] += g_a
-                grad_g[tid, g, 3] += g_b
-                grad_g[tid, g, 4] += g_c
-                grad_g[tid, g, 5] += g_z
-                grad_n[tid, n, 0] += g_o
+                pair_grad[idx, 0] = g_mx
+                pair_grad[idx, 1] = g_my
+                pair_grad[idx, 2] = g_a
+                pair_grad[idx, 3] = g_b
+                pair_grad[idx, 4] = g_c
+                pair_grad[idx, 5] = g_z
+                pair_grad[idx, 6] = g_o
                 for k in range(n_dim):
-                    grad_n[tid, n, 1 + k] += g_col[k]
+                    pair_grad[idx, 7 + k] = g_col[k]
+
+
+@njit(cache=True)
+def reduce_pair_grads(pair_gauss, pair_grad, n_gauss, grad_g, grad_n):
+    """Sum pair_grad [n_pairs, 7 + D] into grad_g [G, 6] and grad_n [N, 1 + D] (zeroed)."""
+    n_dim = grad_n.shape[1]
+    for idx in range(pair_gauss.shape[0]):
+        g = pair_gauss[idx]
+        n = g % n_gauss
+        for f in range(N_GRAD_G):
+            grad_g[g, f] += pair_grad[idx, f]
+        for f in range(n_dim):
+            grad_n[n, f] += pair_grad[idx, N_GRAD_G + f]

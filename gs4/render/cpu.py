@@ -54,14 +54,16 @@ class _Frame:
         self.tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         self.tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
         self.bounds = np.empty((g, 4), np.int64)
-        self.radii2 = np.empty(g, np.float64)
+        self.packed = np.empty((g, 12), dtype)
         _kernels.pixel_bounds(
-            self.means2d, self.conics, opacities, self.valid, n_gauss, width, height, self.bounds, self.radii2
+            self.means2d, self.conics, opacities, self.depths, self.valid, n_gauss, width, height,
+            self.bounds, self.packed,
         )
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
             self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y
         )
-        _kernels.sort_tiles(self.tile_start, self.pair_gauss, self.depths)
+        self.pair_data = np.empty((self.pair_gauss.shape[0], self.packed.shape[1]), dtype)
+        _kernels.sort_tiles(self.tile_start, self.pair_gauss, self.packed, self.pair_data)
 
 
 class RasterizeCPU(torch.autograd.Function):
@@ -85,8 +87,7 @@ class RasterizeCPU(torch.autograd.Function):
         out_last = np.empty((n_views, height, width), np.int64)
         tile_pairs = np.zeros(frame.tile_start.shape[0] - 1, np.int64)
         _kernels.rasterize_forward(
-            frame.tile_start, frame.pair_gauss, frame.bounds, frame.radii2,
-            frame.means2d, frame.conics, frame.depths, o, col,
+            frame.tile_start, frame.pair_gauss, frame.pair_data, col,
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             out_colors, out_depths, out_T, out_last, tile_pairs,
         )
@@ -125,16 +126,15 @@ class RasterizeCPU(torch.autograd.Function):
         vc = upstream(v_colors, (n_views, height, width, d))
         va = upstream(v_alphas, (n_views, height, width))
         vdp = upstream(v_depths, (n_views, height, width))
-        grad_g = np.zeros((n_threads, g, _kernels.N_GRAD_G), np.float64)
-        grad_n = np.zeros((n_threads, n_gauss, 1 + d), np.float64)
+        pair_grad = np.zeros((frame.pair_gauss.shape[0], _kernels.N_GRAD_G + 1 + d), np.float64)
         _kernels.rasterize_backward(
-            frame.tile_start, frame.pair_gauss, frame.bounds, frame.radii2,
-            frame.means2d, frame.conics, frame.depths, o, col,
+            frame.tile_start, frame.pair_gauss, frame.pair_data, col,
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
-            ctx.out_T, ctx.out_last, vc, va, vdp, grad_g, grad_n,
+            ctx.out_T, ctx.out_last, vc, va, vdp, pair_grad,
         )
-        gg = grad_g.sum(0) if n_threads > 1 else grad_g[0]
-        gn = grad_n.sum(0) if n_threads > 1 else grad_n[0]
+        gg = np.zeros((g, _kernels.N_GRAD_G), np.float64)
+        gn = np.zeros((n_gauss, 1 + d), np.float64)
+        _kernels.reduce_pair_grads(frame.pair_gauss, pair_grad, n_gauss, gg, gn)
         v_means = np.empty((n_gauss, 3), np.float64)
         v_quats = np.empty((n_gauss, 4), np.float64)
         v_scales = np.empty((n_gauss, 3), np.float64)
