@@ -8,4 +8,10 @@ Conventions used throughout the package:
 - Shape letters: N Gaussians, V views, H/W image size, C classes, F features.
 """
 
+import os as _os
+
+# numba's parallel kernels: OpenMP (shipped with torch). Open3D bundles a TBB too old for
+# numba, which would otherwise warn at the first parallel call and fall back anyway.
+_os.environ.setdefault("NUMBA_THREADING_LAYER", "omp")
+
 __version__ = "0.1.0"

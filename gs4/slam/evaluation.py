@@ -30,9 +30,25 @@ def _frame_metrics(system, frame: Frame, T_world_camera: np.ndarray, semantics: 
     }
     conf = None
     if semantics and frame.labels is not None and system.map.num_classes:
-        conf = confusion_matrix(torch.from_numpy(view.semantic), torch.from_numpy(frame.labels), system.map.num_classes)
-        out["miou_2d"] = 100.0 * miou(conf)
+        conf = semantic_confusion(view.semantic, frame.labels, system.map.num_classes)
+        out["miou_2d"] = 100.0 * miou(conf[:, :-1], conf[:, -1])
     return out, conf, (pred, gt)
+
+
+def semantic_confusion(pred: np.ndarray, gt: np.ndarray, num_classes: int) -> torch.Tensor:
+    """Confusion counts [C, C + 1]: rows ground truth, columns prediction, last column the
+    labelled pixels the map did not cover (rendered as UNLABELLED), which count as misses.
+
+    pred, gt: [H, W] int64 class ids (UNLABELLED = 255).
+    """
+    from gs4.data.classes import UNLABELLED
+
+    pred_t, gt_t = torch.from_numpy(pred), torch.from_numpy(gt)
+    covered = pred_t != UNLABELLED
+    conf = confusion_matrix(torch.where(covered, pred_t, 0), torch.where(covered, gt_t, UNLABELLED), num_classes)
+    labelled = (gt_t != UNLABELLED) & (gt_t >= 0) & (gt_t < num_classes)
+    missed = torch.bincount(gt_t[labelled & ~covered], minlength=num_classes)[:num_classes]
+    return torch.cat([conf, missed[:, None]], dim=1)
 
 
 def evaluate_frame(system, frame: Frame, T_world_camera: np.ndarray, *, semantics: bool = True) -> dict:
@@ -77,7 +93,7 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
         "ssim": mean("ssim"),
         "lpips": float(np.mean(lpips_vals)) if lpips_vals else None,
         "depth_l1_cm": mean("depth_l1_cm"),
-        "miou_2d": 100.0 * miou(conf_total) if conf_total is not None else None,
+        "miou_2d": 100.0 * miou(conf_total[:, :-1], conf_total[:, -1]) if conf_total is not None else None,
         "per_frame": per_frame,
     }
     if result["lpips"] is None:

@@ -142,3 +142,17 @@ def test_gs4_run_stops_at_unreadable_frame_and_keeps_results(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 4 and m["stopped"]
     assert (out / "map.ply").is_file()
+
+
+def test_semantic_confusion_counts_uncovered_pixels_as_misses():
+    from gs4.metrics import miou
+    from gs4.slam.evaluation import semantic_confusion
+
+    gt = np.array([[0, 0, 1, 1], [0, 0, 1, 255]], dtype=np.int64)
+    pred = np.array([[0, 255, 1, 0], [0, 0, 255, 1]], dtype=np.int64)
+    conf = semantic_confusion(pred, gt, 3)
+    assert conf.shape == (3, 4)
+    assert conf[0, 0] == 3 and conf[0, 3] == 1  # one class-0 pixel not covered
+    assert conf[1, 1] == 1 and conf[1, 0] == 1 and conf[1, 3] == 1
+    # class 0: tp 3, fn 1 (missed), fp 1 -> 3/5; class 1: tp 1, fn 2, fp 0 -> 1/3
+    assert abs(miou(conf[:, :-1], conf[:, -1]) - (3 / 5 + 1 / 3) / 2) < 1e-9
