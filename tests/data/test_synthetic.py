@@ -262,7 +262,21 @@ def test_shadows_only_darken():
     r, T, K = seq.renderer, seq.T_world_camera(4), seq.K
     hits = r.cast(T, K, 96, 72)
     albedo, mat = r.albedo(hits, float(K[0, 0]))
-    lit = r.shade(hits, albedo, mat, T[:3, 3], shadows=False)
-    shadowed = r.shade(hits, albedo, mat, T[:3, 3], shadows=True)
+    lit = r.shade(hits, albedo, mat, T[:3, 3], shadows=False, width=96, height=72)
+    shadowed = r.shade(hits, albedo, mat, T[:3, 3], shadows=True, width=96, height=72)
     assert (shadowed <= lit + 1e-6).all()
     assert ((shadowed.sum(1) < 0.8 * lit.sum(1))).mean() > 0.01
+
+
+def test_shadow_upsampling_equals_a_ray_per_pixel():
+    seq = open_synthetic("seed=6,frames=10,room=living_room,width=160,height=120")
+    r, T, K = seq.renderer, seq.T_world_camera(4), seq.K
+    hits = r.cast(T, K, 160, 120)
+    for light in seq.scene.lights[:3]:
+        fast = r.shadow_visibility(hits, light.position, 160, 120)
+        L = light.position[None, :].astype(np.float32) - hits.points
+        facing = hits.hit & (np.einsum("ij,ij->i", L, hits.normals) > 0)
+        occ = r.occluded(hits.points + 0.003 * hits.normals, L)
+        exact = (facing & ~occ).astype(np.uint8)
+        assert (fast != exact).mean() < 0.005, (fast != exact).mean()
+        assert 0.02 < exact.mean() < 0.98

@@ -212,3 +212,47 @@ def flow_between(points, hit, Ta, Tb, fx, fy, cx, cy):
         out[i, 0] = ub - ua
         out[i, 1] = vb - va
     return out
+
+
+@nb.njit(cache=True)
+def upsample_visibility(facing, depth, normals, coarse, height, width):
+    """Full-resolution shadow visibility from samples on every second row and column.
+
+    facing [N] bool (the pixel's surface faces the light), depth [N], normals [N, 3],
+    coarse [N] int8 (1 lit, 0 shadowed, -1 not sampled; only pixels with even row and
+    column are sampled). Returns [N] int8: 1 / 0 where the surface-consistent neighbouring
+    samples agree, -1 where they disagree or none exists (those pixels need their own ray).
+    """
+    out = np.full(height * width, -1, np.int8)
+    for v in range(height):
+        for u in range(width):
+            i = v * width + u
+            if not facing[i]:
+                continue
+            if coarse[i] >= 0:
+                out[i] = coarse[i]
+                continue
+            z = depth[i]
+            seen_lit = False
+            seen_dark = False
+            for dv in range(2):
+                for du in range(2):
+                    sv = (v // 2 + dv) * 2
+                    su = (u // 2 + du) * 2
+                    if sv >= height or su >= width:
+                        continue
+                    j = sv * width + su
+                    c = coarse[j]
+                    if c < 0:
+                        continue
+                    if abs(depth[j] - z) > 0.02 * z + 0.01:
+                        continue
+                    if normals[j, 0] * normals[i, 0] + normals[j, 1] * normals[i, 1] + normals[j, 2] * normals[i, 2] < 0.95:
+                        continue
+                    if c == 1:
+                        seen_lit = True
+                    else:
+                        seen_dark = True
+            if seen_lit != seen_dark:
+                out[i] = 1 if seen_lit else 0
+    return out

@@ -109,23 +109,40 @@ class Renderer:
         """Linear albedo [N, 3] (tinted, mip-mapped bilinear texture) and material ids [N] (-1: none)."""
         return kn.sample_albedo(hits.hit, hits.face, hits.points, hits.depth, hits.dirs, hits.cos, self.face_geo, self.face_mat, self.tex, self.tex_offsets, self.tex_sizes, float(fx))
 
-    def shade(self, hits: Hits, albedo: np.ndarray, mat: np.ndarray, cam_pos: np.ndarray, *, shadows: bool) -> np.ndarray:
-        """Linear radiance [N, 3] at the hit points; the strongest lights cast shadows when asked."""
+    def shadow_visibility(self, hits: Hits, light_pos: np.ndarray, width: int, height: int) -> np.ndarray:
+        """[N] uint8: 1 where the light reaches the hit point, 0 in its shadow (or facing away).
+
+        Shadow rays go from every second row and column first; a pixel between samples takes
+        their answer when the samples on its own surface agree, and casts its own ray when
+        they disagree (shadow edges) or none is on its surface (object edges).
+        """
+        n = len(hits.hit)
+        L = light_pos[None, :].astype(np.float32) - hits.points
+        facing = hits.hit & (np.einsum("ij,ij->i", L, hits.normals) > 0)
+        coarse = np.full(n, -1, dtype=np.int8)
+        grid = np.zeros((height, width), dtype=bool)
+        grid[::2, ::2] = True
+        first = np.flatnonzero(facing & grid.ravel())
+        occ = self.occluded(hits.points[first] + SHADOW_EPS * hits.normals[first], L[first])
+        coarse[first] = np.where(occ, 0, 1)
+        vis = kn.upsample_visibility(facing, hits.depth, hits.normals, coarse, height, width)
+        rest = np.flatnonzero(vis < 0)
+        if len(rest):
+            occ = self.occluded(hits.points[rest] + SHADOW_EPS * hits.normals[rest], L[rest])
+            vis[rest] = np.where(occ, 0, 1)
+        vis[~facing] = 0
+        return vis.astype(np.uint8)
+
+    def shade(self, hits: Hits, albedo: np.ndarray, mat: np.ndarray, cam_pos: np.ndarray, *, shadows: bool, width: int, height: int) -> np.ndarray:
+        """Linear radiance [N, 3] at the hit points of a width x height image; the strongest lights cast shadows when asked."""
         lights = self.scene.lights
         n = len(hits.hit)
         visible = np.ones((len(lights), n), dtype=np.uint8)
         if shadows:
             strength = [float(light.color.sum() / (np.sum((light.position - cam_pos) ** 2) + 1.0)) for light in lights]
             chosen = [int(i) for i in np.argsort(strength)[::-1] if lights[int(i)].shadows][:MAX_SHADOW_LIGHTS]
-            idx = np.flatnonzero(hits.hit)
-            p = hits.points[idx]
-            nrm = hits.normals[idx]
             for li in chosen:
-                L = lights[li].position[None, :].astype(np.float32) - p
-                facing = np.einsum("ij,ij->i", L, nrm) > 0
-                sel = idx[facing]
-                occ = self.occluded(p[facing] + SHADOW_EPS * nrm[facing], L[facing])
-                visible[li, sel[occ]] = 0
+                visible[li] = self.shadow_visibility(hits, lights[li].position, width, height)
         pos = np.stack([light.position for light in lights]).astype(np.float32)
         col = np.stack([light.color for light in lights]).astype(np.float32)
         return kn.shade_pixels(

@@ -16,6 +16,7 @@ right of the camera), and small random holes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -83,11 +84,23 @@ class DepthModel:
         )
 
 
+@lru_cache(maxsize=8)
+def _radius2(h: int, w: int) -> np.ndarray:
+    """[H, W] float32 squared distance from the image centre, 1 at the corners."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    return (((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)).astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    return v, u
+
+
 def tone_map(x: np.ndarray) -> np.ndarray:
     """Linear exposure-scaled radiance -> display values in [0, 1] (soft shoulder, gamma 2.2)."""
-    white2 = 2.5**2
-    y = x * (1.0 + x / white2) / (1.0 + x)
-    return np.clip(y, 0.0, 1.0) ** (1.0 / 2.2)
+    y = x * (1.0 + x * np.float32(1 / 6.25)) / (1.0 + x)
+    return np.clip(y, 0.0, 1.0) ** np.float32(1.0 / 2.2)
 
 
 def exposure_gain(radiance: np.ndarray, cam: CameraModel, drift: float, auto: bool) -> float:
@@ -100,10 +113,19 @@ def exposure_gain(radiance: np.ndarray, cam: CameraModel, drift: float, auto: bo
     return float(full**cam.adaptation * (cam.key / 0.18) ** (1 - cam.adaptation) * 2.0 ** (cam.drift_ev * drift))
 
 
-def motion_blur(img: np.ndarray, flow: np.ndarray, taps: int = 5) -> np.ndarray:
-    """Average img [H, W, C] along per-pixel flow [H, W, 2] (the motion during the exposure)."""
+def motion_blur(img: np.ndarray, flow: np.ndarray, taps: int | None = None) -> np.ndarray:
+    """Average img [H, W, C] along per-pixel flow [H, W, 2] (the motion during the exposure).
+
+    taps defaults to about one sample per pixel of the longest (90th percentile) streak, 2..5;
+    streaks under half a pixel leave the image as it is.
+    """
+    if taps is None:
+        streak = float(np.percentile(np.abs(flow).max(axis=2), 90))
+        if streak < 0.5:
+            return img
+        taps = int(np.clip(np.ceil(streak) + 1, 2, 5))
     h, w = img.shape[:2]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    v, u = _grid(h, w)
     acc = np.zeros_like(img)
     for k in np.linspace(-0.5, 0.5, taps).tolist():
         mx = (u - k * flow[..., 0]).astype(np.float32)
@@ -115,16 +137,14 @@ def motion_blur(img: np.ndarray, flow: np.ndarray, taps: int = 5) -> np.ndarray:
 def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator, *, drift: float, exposure: bool, noise: bool, jpeg: bool, flow: np.ndarray | None) -> np.ndarray:
     """Linear radiance [H, W, 3] -> the camera's 8-bit-like RGB [H, W, 3] float32 in [0, 1]."""
     h, w = radiance.shape[:2]
-    x = radiance * exposure_gain(radiance, cam, drift, exposure)
+    x = (radiance * np.float32(exposure_gain(radiance, cam, drift, exposure))).astype(np.float32)
     if exposure:
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-        x = x * (1.0 - cam.vignette * r2)[..., None] * np.asarray(cam.wb, dtype=np.float32)
+        x *= (1.0 - np.float32(cam.vignette) * _radius2(h, w))[..., None] * np.asarray(cam.wb, dtype=np.float32)
     if flow is not None:
-        x = motion_blur(x.astype(np.float32), flow)
+        x = motion_blur(x, flow)
     if noise:
-        sigma = np.sqrt(cam.shot * np.maximum(x, 0.0) + cam.read**2)
-        x = x + sigma * rng.standard_normal(x.shape).astype(np.float32)
+        sigma = np.sqrt(np.float32(cam.shot) * np.maximum(x, 0.0) + np.float32(cam.read**2))
+        x += sigma * rng.standard_normal(x.shape, dtype=np.float32)
     out = tone_map(np.maximum(x, 0.0)).astype(np.float32)
     if jpeg:
         bgr = (out[..., ::-1] * 255.0 + 0.5).astype(np.uint8)
@@ -155,16 +175,15 @@ def kinect_depth(
     z = depth.astype(np.float64)
     valid = z > 0
     # lateral jitter of the projected pattern: sample the depth a fraction of a pixel off
-    du = np.rint(rng.normal(0, model.sigma_lateral * s, (h, w))).astype(np.int64)
-    dv = np.rint(rng.normal(0, model.sigma_lateral * s, (h, w))).astype(np.int64)
-    vv, uu = np.mgrid[0:h, 0:w]
-    z = z[np.clip(vv + dv, 0, h - 1), np.clip(uu + du, 0, w - 1)]
+    jit = np.rint(rng.standard_normal((2, h, w), dtype=np.float32) * np.float32(model.sigma_lateral * s)).astype(np.int64)
+    vv, uu = _grid(h, w)
+    z = z[np.clip(vv.astype(np.int64) + jit[0], 0, h - 1), np.clip(uu.astype(np.int64) + jit[1], 0, w - 1)]
     valid = z > 0
     # disparity noise (white + a coarse correlated part) and 1/8 px quantisation
     fb = KINECT_FOCAL_BASELINE
     disp = np.where(valid, fb / np.maximum(z, 1e-6), 0.0)
     coarse = cv2.resize(rng.standard_normal((max(2, h // 12), max(2, w // 12))).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    disp = disp + model.sigma_disp * (0.8 * rng.standard_normal((h, w)) + 0.6 * coarse)
+    disp = disp + model.sigma_disp * (0.8 * rng.standard_normal((h, w), dtype=np.float32) + 0.6 * coarse)
     disp = np.round(disp * 8.0) / 8.0
     zn = np.where(valid & (disp > 0), fb / np.maximum(disp, 1e-6), 0.0)
     keep = valid & (zn >= model.z_min) & (zn <= model.z_max)
@@ -172,7 +191,7 @@ def kinect_depth(
     c0 = np.cos(np.deg2rad(model.grazing_deg))
     c1 = np.cos(np.deg2rad(min(model.grazing_deg + 10.0, 89.0)))
     p_graze = np.clip((c0 - cos) / max(c0 - c1, 1e-6), 0.0, 1.0)
-    keep &= rng.random((h, w)) >= p_graze
+    keep &= rng.random((h, w), dtype=np.float32) >= p_graze
     # depth edges: missing (mostly) or a mixed "flying" value
     zc = depth.astype(np.float64)
     edge = np.zeros((h, w), dtype=bool)
@@ -187,8 +206,8 @@ def kinect_depth(
             edge[:, :-1] |= e
             edge[:, 1:] |= e
     if s > 0.75:
-        edge = ndimage.binary_dilation(edge, iterations=1) & (rng.random((h, w)) < 0.6) | edge
-    r = rng.random((h, w))
+        edge = ndimage.binary_dilation(edge, iterations=1) & (rng.random((h, w), dtype=np.float32) < 0.6) | edge
+    r = rng.random((h, w), dtype=np.float32)
     keep &= ~(edge & (r < model.edge_drop))
     flying = edge & (r >= model.edge_drop) & (r < model.edge_drop + 0.15)
     if flying.any():
@@ -200,7 +219,7 @@ def kinect_depth(
     patchy = ndtr(patchy / max(float(patchy.std()), 1e-6))
     p_dark = np.clip((model.dark_level - albedo_lum) / model.dark_level, 0.0, 1.0) * 0.3 + ir_dark * np.clip(1.2 - cos, 0.0, 1.0)
     keep &= patchy >= p_dark
-    keep &= ~(glass & (rng.random((h, w)) < 0.95))
+    keep &= ~(glass & (rng.random((h, w), dtype=np.float32) < 0.95))
     keep &= ~ir_shadow
     # small random holes: blobs of a smooth random field above a threshold
     coarse_h, coarse_w = max(2, h // 5), max(2, w // 5)

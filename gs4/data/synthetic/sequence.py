@@ -114,7 +114,7 @@ class SyntheticSequence(Sequence):
         r = self.renderer
         hits = r.cast(T, K, width, height)
         albedo, mat = r.albedo(hits, float(K[0, 0]))
-        radiance = r.shade(hits, albedo, mat, T[:3, 3], shadows=spec.shadows).reshape(height, width, 3)
+        radiance = r.shade(hits, albedo, mat, T[:3, 3], shadows=spec.shadows, width=width, height=height).reshape(height, width, 3)
         rng = np.random.default_rng([spec.seed, i, 0xF4A3E])
         flow = self._blur_flow(hits, i, K, width, height) if spec.blur else None
         rgb = finish_rgb(radiance, self.camera_model, rng, drift=float(self._drift[i]), exposure=spec.exposure, noise=spec.rgb_noise, jpeg=spec.jpeg, flow=flow)
