@@ -110,7 +110,7 @@ class ViewerPublisher:
         if client is None:
             return
         main = Path(export.paths[0])
-        client.send_file_download(main.name, main.read_bytes())
+        client.send_file_download(main.name, main.read_bytes(), save_immediately=True)
 
 
 @dataclass

@@ -322,6 +322,12 @@ class SLAMWorker:
             return self._state
 
     @property
+    def sequence(self) -> Any:
+        """The sequence being processed (read-only use; frames are immutable), or None."""
+        session = self._session
+        return None if session is None else session.sequence
+
+    @property
     def out_dir(self) -> Path:
         return self._out_dir
 

@@ -12,6 +12,7 @@ import pytest
 
 from app.cli import add_arguments, start
 from app.scene import T_to_wxyz_position
+from app.worker import Step
 
 pytestmark = pytest.mark.browser
 
@@ -67,6 +68,7 @@ def running_app(tmp_path):
         ["--data", DATA, "--config", str(cfg), "--port", "0", "--out", str(tmp_path / "out"), "--width", "96", "--height", "72"]
     )
     app = start(args)
+    app.worker.post(Step())  # the first frame runs while the browser starts
     yield app
     app.stop()
     assert not app.worker.alive
@@ -79,9 +81,9 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
 
     app = running_app
     worker = app.worker
-    worker.wait_for(lambda s: s.activity in ("ready", "error"), 120.0)
+    worker.wait_for(lambda s: s.num_frames > 0 or s.error is not None, 120.0)
     assert worker.state.error is None, worker.state.error
-    session_seq = worker._session.sequence
+    session_seq = worker.sequence
     K = session_seq.K
     T0 = session_seq[0].T_world_camera
     wxyz, position = T_to_wxyz_position(T0)
@@ -89,10 +91,15 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
     position = position - 0.3 * T0[:3, 2]
     fov = 2 * float(np.arctan2(session_seq.height / 2, K[1, 1]))
 
+    t_start = time.monotonic()
+
+    def phase(name: str) -> None:  # shown with the captured output when the test fails
+        print(f"[e2e] {name}: {time.monotonic() - t_start:.1f} s", flush=True)
+
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
         try:
-            page = browser.new_page(viewport={"width": 900, "height": 700})
+            page = browser.new_page(viewport={"width": 640, "height": 480})
             page.goto(app.url)
             client = wait(lambda: next(iter(app.server.get_clients().values()), None), what="the browser to connect")
 
@@ -105,42 +112,48 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             def render():
                 return client.get_render(120, 160, wxyz=wxyz, position=position, fov=fov, timeout=20.0).astype(np.float32)
 
-            empty = render()
-
-            # Step: the frame counter advances and the splats appear in the browser's render.
-            page.get_by_role("button", name="Step", exact=True).click()
-            # The first step also compiles / warms the renderer: allow for a busy machine.
-            page.get_by_text("Frame 1 / 6").wait_for(timeout=3 * TIMEOUT * 1000)
-            worker.wait_for(lambda s: s.activity == "paused" and app.scene.num_splats > 0, TIMEOUT)
-            n_splats = app.scene.num_splats
-            assert 0 < n_splats <= 10_000
-            rgb_render = render_until(render, lambda r: np.abs(r - empty).mean() > 5.0, "splats in the render")
-
-            # Layers: hiding the Gaussians changes the render, showing them brings it back.
+            # The first frame (stepped from Python while Chromium started; it also warms the
+            # renderer up) is in the browser: hiding the Gaussians layer changes the render.
+            worker.wait_for(lambda s: s.frame == 1 and s.activity == "paused", 3 * TIMEOUT)
+            page.get_by_text("Frame 1 / 6").wait_for(timeout=TIMEOUT * 1000)
+            assert 0 < app.scene.num_splats <= 10_000
+            phase("first frame")
             page.get_by_text("Gaussians", exact=True).click()
             wait(lambda: not app.scene.layer_visible("splats"), what="the layer toggle")
-            render_until(render, lambda r: np.abs(r - rgb_render).mean() > 3.0, "the splats to disappear")
+            hidden = render()
             page.get_by_text("Gaussians", exact=True).click()
-            render_until(render, lambda r: np.abs(r - rgb_render).mean() < 1.5, "the splats to come back")
+            wait(lambda: app.scene.layer_visible("splats"), what="the layer toggle")
+            rgb_render = render_until(render, lambda r: np.abs(r - hidden).mean() > 5.0, "the splats in the render")
+            phase("splats rendered")
 
             # Colour mode: the render changes.
             page.get_by_label("Colour").click()
             page.get_by_role("option", name="Semantic").click()
             worker.wait_for(lambda s: s.colour_mode == "Semantic", TIMEOUT)
             render_until(render, lambda r: np.abs(r - rgb_render).mean() > 3.0, "the semantic colours in the render")
+            phase("colour mode")
+
+            # Step: the frame counter advances, the new Gaussians reach the browser.
+            page.get_by_role("button", name="Step", exact=True).click()
+            page.get_by_text("Frame 2 / 6").wait_for(timeout=TIMEOUT * 1000)
+            worker.wait_for(lambda s: s.activity == "paused", TIMEOUT)
+            wait(lambda: app.scene.num_splats == worker.state.num_gaussians, what="the scene to hold the map")
+            phase("step")
 
             # Optimise: the iteration happens and the status says so.
             page.get_by_role("button", name="Optimise").click()
             page.get_by_text("Optimisation runs: 1").wait_for(timeout=TIMEOUT * 1000)
             assert "iteration(s)" in worker.state.last_optimise
+            phase("optimise")
 
             # A second tab (and a reload) sees the same state.
-            other = browser.new_page(viewport={"width": 900, "height": 700})
+            other = browser.new_page(viewport={"width": 480, "height": 360})
             other.goto(app.url)
-            other.get_by_text("Frame 1 / 6").wait_for(timeout=TIMEOUT * 1000)
+            other.get_by_text("Frame 2 / 6").wait_for(timeout=TIMEOUT * 1000)
             other.reload()
             other.get_by_text("Optimisation runs: 1").wait_for(timeout=TIMEOUT * 1000)
             other.close()
+            phase("second tab")
 
             # Export: refused outside the output folder, written inside it, offered for download.
             # viser's text input is not tied to its <label>; take the input in the label's row.
@@ -154,7 +167,8 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             assert not (tmp_path / "outside.ply").exists()
             name_box.fill("e2e/test.ply")
             wait(lambda: app.gui.export_name.value == "e2e/test.ply", what="the file name to reach the server")
-            page.get_by_role("button", name="Export PLY").click()
+            with page.expect_download(timeout=TIMEOUT * 1000) as download_info:
+                page.get_by_role("button", name="Export PLY").click()
             worker.wait_for(lambda s: s.activity == "exported", TIMEOUT)
             ply = tmp_path / "out" / "e2e" / "test.ply"
             data = PlyData.read(str(ply))
@@ -162,6 +176,9 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
             assert data["vertex"].count == worker.state.num_gaussians
             assert (tmp_path / "out" / "e2e" / "test_semantic.ply").is_file()
-            page.get_by_text("test.ply").first.wait_for(timeout=TIMEOUT * 1000)  # the download notification
+            download = download_info.value
+            assert download.suggested_filename == "test.ply"
+            assert Path(download.path()).read_bytes() == ply.read_bytes()
+            phase("export")
         finally:
             browser.close()
