@@ -25,7 +25,7 @@ class AppConfig:
     height: int | None = None
     out_dir: str = "runs/app"
     #: Frames per splat chunk: Gaussians created by frames [c * k, (c + 1) * k) form chunk c.
-    chunk_frames: int = 10
+    chunk_frames: int = 5
     scene_updates_per_s: float = 5.0
     panel_updates_per_s: float = 1.0
     #: Width of the images in the GUI panel (height follows the aspect ratio).

@@ -417,15 +417,13 @@ class SLAMWorker:
     def _open(self, spec: str) -> None:
         self._playing = False
         self._pending_steps = 0
-        self._set_state(activity=f"loading {spec}", playing=False, error=None, sequence=str(spec) if self._session is None else self._state.sequence)
+        shown = str(spec) if self._session is None else self.state.sequence
+        self._set_state(activity=f"loading {spec}", playing=False, error=None, sequence=shown)
         session = self._factory(spec)
         self._session = session
         self._clear_run_caches()
         seq = session.sequence
-        self._session_pending = SessionInfo(
-            name=str(spec), num_frames=len(seq), K=np.asarray(seq.K, dtype=np.float64), width=int(seq.width),
-            height=int(seq.height), class_names=tuple(seq.class_names),
-        )
+        self._session_pending = _session_info(session)
         self._set_state(
             sequence=str(spec), frame=0, num_frames=len(seq), num_gaussians=0, fps=0.0, last_psnr=None,
             last_psnr_frame=None, tracking_ok=None, tracker_message="", keyframes=0, optimise_runs=0,
@@ -440,13 +438,8 @@ class SLAMWorker:
         self._pending_steps = 0
         session.system.reset()
         session.next_index = 0
-        info = self._session_pending
         self._clear_run_caches()
-        seq = session.sequence
-        self._session_pending = info or SessionInfo(
-            name=session.spec, num_frames=len(seq), K=np.asarray(seq.K, dtype=np.float64), width=int(seq.width),
-            height=int(seq.height), class_names=tuple(seq.class_names),
-        )
+        self._session_pending = _session_info(session)
         self._set_state(
             frame=0, num_gaussians=0, fps=0.0, last_psnr=None, last_psnr_frame=None, tracking_ok=None,
             tracker_message="", keyframes=0, activity="reset", playing=False, error=None,
@@ -603,6 +596,14 @@ class SLAMWorker:
             rendered_depth=np.asarray(view.depth, dtype=np.float32),
             rendered_semantic=np.asarray(view.semantic, dtype=np.int64),
         )
+
+
+def _session_info(session: Session) -> SessionInfo:
+    seq = session.sequence
+    return SessionInfo(
+        name=session.spec, num_frames=len(seq), K=np.asarray(seq.K, dtype=np.float64), width=int(seq.width),
+        height=int(seq.height), class_names=tuple(seq.class_names),
+    )
 
 
 def _thumbnail(rgb: np.ndarray, width: int) -> np.ndarray:

@@ -137,18 +137,18 @@ def scene_benchmark(args: argparse.Namespace) -> None:
     print(f"map: {len(system.map):,} Gaussians over {n_frames} frames ({per_frame}/frame); chunk = {args.chunk_frames} frames "
           f"(~{args.chunk_frames * per_frame:,} splats); viser {viser.__version__}; 32 bytes/splat on the wire")
 
-    def timed_update(chunks: np.ndarray) -> tuple[float, float, int, int]:
-        b0 = client.wait_quiet()
+    def timed_update(chunks: np.ndarray, quiet_s: float = 0.2) -> tuple[float, float, int, int]:
+        b0 = client.wait_quiet(quiet_s)
         t0 = time.perf_counter()
         snap = system.snapshot(frame_ids=idx.frame_ids_of(chunks))
         t1 = time.perf_counter()
         stats = scene.update_chunks(chunks, snap)
         t2 = time.perf_counter()
-        b1 = client.wait_quiet()
+        b1 = client.wait_quiet(quiet_s)
         return (t1 - t0) * 1e3, (t2 - t1) * 1e3, stats.splats_sent, b1 - b0
 
     all_chunks = idx.chunks_of(np.arange(n_frames))
-    s_ms, u_ms, splats, nbytes = timed_update(all_chunks)
+    s_ms, u_ms, splats, nbytes = timed_update(all_chunks, quiet_s=1.0)
     print(f"first full send: {splats:,} splats, {nbytes / 1e6:.2f} MB received, snapshot {s_ms:.1f} ms + scene update {u_ms:.1f} ms")
 
     rows = []
@@ -176,17 +176,17 @@ def scene_benchmark(args: argparse.Namespace) -> None:
     corr = np.corrcoef(a[:, 2], a[:, 3])[0, 1] if np.std(a[:, 2]) > 0 else float("nan")
     print(f"bytes received vs splats sent: {np.sum(a[:, 3]) / np.sum(a[:, 2]):.2f} B/splat overall (correlation {corr:.3f})")
 
-    b0 = client.wait_quiet()
+    b0 = client.wait_quiet(1.0)
     t0 = time.perf_counter()
     stats = scene.set_colour_mode("Semantic")
     t1 = time.perf_counter()
-    b1 = client.wait_quiet()
+    b1 = client.wait_quiet(1.0)
     print(f"\ncolour switch to Semantic (from the cache): {stats.splats_sent:,} splats, {(b1 - b0) / 1e6:.2f} MB, {1e3 * (t1 - t0):.1f} ms")
     g = system.map.view()
     moved = g.clone()
-    moved.colors.mul_(0.97)
+    moved.means.add_(1e-3)
     system.map.update(torch.arange(len(g)), moved)
-    s_ms, u_ms, splats, nbytes = timed_update(idx.chunks_of(np.arange(n_frames + args.updates)))
+    s_ms, u_ms, splats, nbytes = timed_update(idx.chunks_of(np.arange(n_frames + args.updates)), quiet_s=1.0)
     print(f"everything touched (optimisation): {splats:,} splats, {nbytes / 1e6:.2f} MB, {s_ms:.1f} + {u_ms:.1f} ms")
     client.close()
     server.stop()

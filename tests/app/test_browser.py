@@ -58,10 +58,9 @@ def render_until(render, ok, what: str, timeout: float = TIMEOUT) -> np.ndarray:
 @pytest.fixture
 def running_app(tmp_path):
     cfg = tmp_path / "app_test.yaml"
-    # The real system with dataset poses (the tiny frames are too small for odometry).
-    # Live evaluation is off: gs4.slam.evaluation currently fails on labelled frames
-    # (confusion_matrix rejects the render's UNLABELLED pixels) - reported to the lead.
-    cfg.write_text("base: base.yaml\ntracker: {kind: gt}\npredictor: {kind: baseline}\nrefine: false\neval: {live: false, final: false}\n")
+    # The real system with dataset poses (the tiny frames are too small for odometry) and
+    # live evaluation on every frame, so the status shows a PSNR at once.
+    cfg.write_text("base: base.yaml\ntracker: {kind: gt}\npredictor: {kind: baseline}\nrefine: false\neval: {every: 1, final: false}\n")
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(
@@ -136,6 +135,7 @@ def test_the_app_in_a_real_browser(running_app, tmp_path):
             # Step: the frame counter advances, the new Gaussians reach the browser.
             page.get_by_role("button", name="Step", exact=True).click()
             page.get_by_text("Frame 2 / 6").wait_for(timeout=TIMEOUT * 1000)
+            page.get_by_text("dB (frame 1)").wait_for(timeout=TIMEOUT * 1000)  # the live PSNR
             worker.wait_for(lambda s: s.activity == "paused", TIMEOUT)
             wait(lambda: app.scene.num_splats == worker.state.num_gaussians, what="the scene to hold the map")
             phase("step")
