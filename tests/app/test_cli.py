@@ -1,0 +1,38 @@
+"""``python -m app`` as a user runs it: prints the URL, serves, stops cleanly on Ctrl-C."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+
+
+def test_python_m_app_serves_and_stops_on_ctrl_c(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("base: base.yaml\ntracker: {kind: gt}\npredictor: {kind: baseline}\nrefine: false\n")
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    cmd = [sys.executable, "-m", "app", "--data", "synthetic:seed=2,frames=3,width=64,height=48", "--config", str(cfg),
+           "--port", "0", "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        url = None
+        deadline = time.monotonic() + 120
+        while url is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            m = re.search(r"GS4 viewer: (http://127\.0\.0\.1:\d+)", line)
+            url = m.group(1) if m else None
+        assert url is not None, proc.stderr.read() if proc.poll() is not None else "no URL printed"
+        with urllib.request.urlopen(url, timeout=30) as response:
+            assert response.status == 200 and b"<html" in response.read(2000).lower()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
