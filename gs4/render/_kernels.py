@@ -5,18 +5,23 @@ Arrays are NumPy views of the torch tensors (no copies). ``G = V * N`` indexes a
 Gaussian in a view (``g = v * N + n``). Pixel ``(i, j)`` (row, column) has its centre
 at ``(j + 0.5, i + 0.5)``, as in gsplat.
 
-The rasteriser visits, for each 16x16 tile, its Gaussians front to back and, for each
-Gaussian, only the pixels of the box around its alpha >= 1/255 ellipse
-(``d^T Sigma^-1 d <= 2 ln(255 o)``) inside the tile, getting exp(-sigma) there from
-multiplicative recurrences (``_rect_setup``); when the box is a poor fit (a long thin
-ellipse) it walks each row's exact span of the ellipse instead (``_row_span``).
-Per-pixel arithmetic then follows gsplat (alpha clamp 0.999, skip below 1/255, stop
-before the Gaussian that takes transmittance to 1e-4 or below), so the result is the
-same as a naive loop over every pixel and every Gaussian. exp(-sigma) is stepped along
-each row by two multiplications (see ``_row_exp``); gsplat's sigma < 0 test is dropped
-(the conic is positive definite, so it only ever caught rounding). The backward pass walks
-each tile back to front from the last contributing Gaussian, recovering transmittance
-by division as gsplat does, and sums per-Gaussian gradients into per-thread buffers.
+The rasteriser visits, for each 16x16 tile, its Gaussians front to back (each tile's
+list is sorted by camera depth, and each tile pair carries a copy of its Gaussian's
+record so the kernels stream through memory) and, for each Gaussian, only the pixels
+of the box around its alpha >= 1/255 ellipse (``d^T Sigma^-1 d <= 2 ln(255 o)``) inside
+the tile. exp(-sigma) there comes from multiplicative recurrences (``_rect_setup``:
+along a row sigma is quadratic, so each pixel costs two multiplications instead of an
+exp); when the box is a poor fit (a long thin ellipse) the kernels walk each row's
+exact span of the ellipse instead (``_row_span``, ``_row_exp``). Per-pixel arithmetic
+then follows gsplat (alpha clamp 0.999, skip below 1/255, stop before the Gaussian that
+takes transmittance to 1e-4 or below), so the result is the same as a naive loop over
+every pixel and every Gaussian. gsplat's sigma < 0 test is dropped: the conic is
+positive definite, so it only ever caught rounding.
+
+The backward pass walks each tile back to front from its last contributing Gaussian,
+recovering transmittance by division as gsplat does, writes per-pair gradients (no
+races, no atomics) and sums them per Gaussian in a fixed order, so gradients are
+deterministic whatever the thread count.
 """
 
 from __future__ import annotations
@@ -340,8 +345,7 @@ def rasterize_backward(
         v_col = np.zeros((n_pix, n_dim), np.float64)
         v_alp = np.zeros(n_pix, np.float64)
         v_dep = np.zeros(n_pix, np.float64)
-        behind = np.zeros((n_pix, n_dim), np.float64)
-        behind_depth = np.zeros(n_pix, np.float64)
+        behind_v = np.zeros(n_pix, np.float64)
         max_last = -1
         for i in range(y0, y1 + 1):
             for j in range(x0, x1 + 1):
@@ -415,18 +419,17 @@ def rasterize_backward(
                     t_here = trans[p] * ra
                     trans[p] = t_here
                     fac = alpha * t_here
-                    v_alpha = 0.0
+                    # d out_k / d alpha = c_k T - behind_k / (1 - alpha), behind_k the sum
+                    # over the Gaussians further back; only its projection onto the
+                    # upstream gradient is needed, so one scalar per pixel carries it.
+                    cv = z * v_dep[p]
                     for k in range(n_dim):
-                        ck = colors[n, k]
                         vk = v_col[p, k]
                         g_col[k] += fac * vk
-                        v_alpha += (ck * t_here - behind[p, k] * ra) * vk
-                        behind[p, k] += ck * fac
-                    vd = v_dep[p]
-                    g_z += fac * vd
-                    v_alpha += (z * t_here - behind_depth[p] * ra) * vd
-                    behind_depth[p] += z * fac
-                    v_alpha += t_final[p] * ra * v_alp[p]
+                        cv += colors[n, k] * vk
+                    g_z += fac * v_dep[p]
+                    v_alpha = cv * t_here - behind_v[p] * ra + t_final[p] * ra * v_alp[p]
+                    behind_v[p] += cv * fac
                     if alpha_raw <= ALPHA_MAX:
                         v_sigma = -alpha_raw * v_alpha
                         g_o += vis * v_alpha

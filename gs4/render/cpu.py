@@ -126,7 +126,8 @@ class RasterizeCPU(torch.autograd.Function):
         vc = upstream(v_colors, (n_views, height, width, d))
         va = upstream(v_alphas, (n_views, height, width))
         vdp = upstream(v_depths, (n_views, height, width))
-        pair_grad = np.zeros((frame.pair_gauss.shape[0], _kernels.N_GRAD_G + 1 + d), np.float64)
+        # float32 per-pair storage is ample for float32 renders; sums are float64 either way
+        pair_grad = np.zeros((frame.pair_gauss.shape[0], _kernels.N_GRAD_G + 1 + d), dtype)
         _kernels.rasterize_backward(
             frame.tile_start, frame.pair_gauss, frame.pair_data, col,
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
@@ -141,7 +142,8 @@ class RasterizeCPU(torch.autograd.Function):
         v_view = np.zeros((n_threads, n_views, 3, 4), np.float64)
         _project_kernels.project_backward(
             m, q, s, vm, K, width, height, EPS2D, frame.valid,
-            gg[:, 0:2], gg[:, 2:5], gg[:, 5], v_means, v_quats, v_scales, v_view,
+            np.ascontiguousarray(gg[:, 0:2]), np.ascontiguousarray(gg[:, 2:5]), np.ascontiguousarray(gg[:, 5]),
+            v_means, v_quats, v_scales, v_view,
         )
         v_viewmats = np.zeros((n_views, 4, 4), np.float64)
         v_viewmats[:, :3, :] = v_view.sum(0)
