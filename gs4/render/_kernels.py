@@ -135,9 +135,10 @@ def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y):
 
 
 @njit(parallel=True, cache=True)
-def sort_tiles(tile_start, pair_gauss, packed, pair_data):
+def sort_tiles(tile_start, pair_gauss, packed, colors, n_gauss, pair_data, pair_colors):
     """Sort each tile's list front to back by depth (stable: ties keep Gaussian order) and
-    copy each pair's Gaussian record: pair_data [n_pairs, 12] = packed[pair_gauss], so the
+    copy each pair's Gaussian record and colours: pair_data [n_pairs, 12] =
+    packed[pair_gauss], pair_colors [n_pairs, D] = colors[pair_gauss % N], so the
     compositing kernels stream through memory instead of jumping around it."""
     for t in prange(tile_start.shape[0] - 1):
         s = tile_start[t]
@@ -152,6 +153,9 @@ def sort_tiles(tile_start, pair_gauss, packed, pair_data):
             pair_gauss[s + k] = g
             for f in range(packed.shape[1]):
                 pair_data[s + k, f] = packed[g, f]
+            n = g % n_gauss
+            for f in range(colors.shape[1]):
+                pair_colors[s + k, f] = colors[n, f]
 
 
 @njit(inline="always")
@@ -214,18 +218,19 @@ def _rect_setup(xs, xe, i0, i1, mx, my, a, b, c):
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_forward(
-    tile_start, pair_gauss, pair_data, colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    tile_start, pair_gauss, pair_data, pair_colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
     out_colors, out_depths, out_T, out_last, tile_pairs,
 ):
     """Front-to-back compositing of every tile.
 
-    pair_data [n_pairs, 12] from sort_tiles, colors [N, D]. Writes out_colors [V, H, W, D], out_depths [V, H, W]
+    pair_data [n_pairs, 12] and pair_colors [n_pairs, D] from sort_tiles.
+    Writes out_colors [V, H, W, D], out_depths [V, H, W]
     (sum of w z), out_T [V, H, W] final transmittance, out_last [V, H, W] int64 (pair
     index of the last contributing Gaussian, -1 if none) and tile_pairs [V * T] int64
     (pixel-Gaussian pairs that contributed, per tile).
     """
     n_tiles = tiles_x * tiles_y
-    n_dim = colors.shape[1]
+    n_dim = pair_colors.shape[1]
     n_pix = tile_size * tile_size
     for t in prange(tile_start.shape[0] - 1):
         v = t // n_tiles
@@ -294,7 +299,7 @@ def rasterize_forward(
                         continue
                     w = alpha * t_here
                     for k in range(n_dim):
-                        acc[p, k] += w * colors[n, k]
+                        acc[p, k] += w * pair_colors[idx, k]
                     acc_depth[p] += w * z
                     trans[p] = t_next
                     last[p] = idx
@@ -314,7 +319,7 @@ def rasterize_forward(
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def rasterize_backward(
-    tile_start, pair_gauss, pair_data, colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
+    tile_start, pair_gauss, pair_data, pair_colors, n_gauss, width, height, tile_size, tiles_x, tiles_y,
     out_T, out_last, v_colors, v_alphas, v_depths, pair_grad,
 ):
     """Back-to-front gradient pass (gsplat's algorithm), one tile per task.
@@ -326,7 +331,7 @@ def rasterize_backward(
     sums them per Gaussian in a fixed order (deterministic gradients).
     """
     n_tiles = tiles_x * tiles_y
-    n_dim = colors.shape[1]
+    n_dim = pair_colors.shape[1]
     n_pix = tile_size * tile_size
     for t in prange(tile_start.shape[0] - 1):
         if tile_start[t] == tile_start[t + 1]:
@@ -426,7 +431,7 @@ def rasterize_backward(
                     for k in range(n_dim):
                         vk = v_col[p, k]
                         g_col[k] += fac * vk
-                        cv += colors[n, k] * vk
+                        cv += pair_colors[idx, k] * vk
                     g_z += fac * v_dep[p]
                     v_alpha = cv * t_here - behind_v[p] * ra + t_final[p] * ra * v_alp[p]
                     behind_v[p] += cv * fac

@@ -38,7 +38,7 @@ def _np(t: torch.Tensor) -> np.ndarray:
 class _Frame:
     """Projection and tile lists of one call, kept for the backward pass."""
 
-    def __init__(self, means, quats, scales, opacities, viewmats, Ks, width, height, near_plane, far_plane):
+    def __init__(self, means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane, far_plane):
         n_gauss = means.shape[0]
         n_views = viewmats.shape[0]
         g = n_views * n_gauss
@@ -62,8 +62,12 @@ class _Frame:
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
             self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y
         )
-        self.pair_data = np.empty((self.pair_gauss.shape[0], self.packed.shape[1]), dtype)
-        _kernels.sort_tiles(self.tile_start, self.pair_gauss, self.packed, self.pair_data)
+        n_pairs = self.pair_gauss.shape[0]
+        self.pair_data = np.empty((n_pairs, self.packed.shape[1]), dtype)
+        self.pair_colors = np.empty((n_pairs, colors.shape[1]), colors.dtype)
+        _kernels.sort_tiles(
+            self.tile_start, self.pair_gauss, self.packed, colors, n_gauss, self.pair_data, self.pair_colors
+        )
 
 
 class RasterizeCPU(torch.autograd.Function):
@@ -79,7 +83,7 @@ class RasterizeCPU(torch.autograd.Function):
         arrays = [_np(t) for t in (means, quats, scales, opacities, colors, viewmats, Ks)]
         m, q, s, o, col, vm, K = arrays
         n_views, n_gauss, d = vm.shape[0], m.shape[0], col.shape[1]
-        frame = _Frame(m, q, s, o, vm, K, width, height, float(near_plane), float(far_plane))
+        frame = _Frame(m, q, s, o, col, vm, K, width, height, float(near_plane), float(far_plane))
         dtype = col.dtype
         out_colors = np.empty((n_views, height, width, d), dtype)
         out_depths = np.empty((n_views, height, width), dtype)
@@ -87,7 +91,7 @@ class RasterizeCPU(torch.autograd.Function):
         out_last = np.empty((n_views, height, width), np.int64)
         tile_pairs = np.zeros(frame.tile_start.shape[0] - 1, np.int64)
         _kernels.rasterize_forward(
-            frame.tile_start, frame.pair_gauss, frame.pair_data, col,
+            frame.tile_start, frame.pair_gauss, frame.pair_data, frame.pair_colors,
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             out_colors, out_depths, out_T, out_last, tile_pairs,
         )
@@ -129,7 +133,7 @@ class RasterizeCPU(torch.autograd.Function):
         # float32 per-pair storage is ample for float32 renders; sums are float64 either way
         pair_grad = np.zeros((frame.pair_gauss.shape[0], _kernels.N_GRAD_G + 1 + d), dtype)
         _kernels.rasterize_backward(
-            frame.tile_start, frame.pair_gauss, frame.pair_data, col,
+            frame.tile_start, frame.pair_gauss, frame.pair_data, frame.pair_colors,
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             ctx.out_T, ctx.out_last, vc, va, vdp, pair_grad,
         )
