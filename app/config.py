@@ -27,6 +27,9 @@ class AppConfig:
     #: Frames per splat chunk: Gaussians created by frames [c * k, (c + 1) * k) form chunk c.
     chunk_frames: int = 5
     scene_updates_per_s: float = 5.0
+    #: While playing, the viewer may take at most this fraction of the worker's time
+    #: (publications are spaced by their measured cost / this fraction).
+    viewer_time_budget: float = 0.05
     panel_updates_per_s: float = 1.0
     #: Width of the images in the GUI panel (height follows the aspect ratio).
     panel_width: int = 160

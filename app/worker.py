@@ -6,7 +6,9 @@ commands in order between steps and publishes :class:`ViewUpdate` objects (numpy
 what changed) to a publisher, the only thing the viewer ever sees of the map.
 
 While playing, the scene is published at most ``AppConfig.scene_updates_per_s`` times a
-second: the chunks touched in between are coalesced into one update. The image panel
+second, and less often when one publication costs more than ``AppConfig.viewer_time_budget``
+of the worker's time (so the viewer cannot slow the SLAM down by more than that): the
+chunks touched in between are coalesced into one update. The image panel
 (which needs an extra render) is refreshed at most ``AppConfig.panel_updates_per_s``
 times a second. When the worker stops (pause, end of a step request) everything pending is
 published at once.
@@ -282,6 +284,8 @@ class SLAMWorker:
         self._session: Session | None = None
         self._playing = config.play_on_start
         self._pending_steps = 0
+        #: Seconds the worker spent on the viewer: map snapshots, panel renders, scene/GUI updates.
+        self.publish_seconds = {"snapshot": 0.0, "panel": 0.0, "publish": 0.0}
         self._clear_run_caches()
 
     def _clear_run_caches(self) -> None:
@@ -295,6 +299,7 @@ class SLAMWorker:
         self._T_current: np.ndarray | None = None
         self._step_times: deque[tuple[float, float]] = deque(maxlen=20)
         self._last_publish = -np.inf
+        self._publish_cost: float | None = None  # running mean of one publication's seconds
         self._last_panel = -np.inf
         self._poses_dirty = True
 
@@ -539,7 +544,7 @@ class SLAMWorker:
             self._set_state(**extra_state)
         session = self._session
         now = self._clock()
-        if not force and now - self._last_publish < 1.0 / self._config.scene_updates_per_s:
+        if not force and now - self._last_publish < self._publish_interval():
             return
         if session is None:
             self._publisher.publish(ViewUpdate(state=self.state))
@@ -548,7 +553,9 @@ class SLAMWorker:
         chunks = snapshot = None
         if self._dirty_chunks:
             chunks = np.array(sorted(self._dirty_chunks), dtype=np.int64)
+            t = self._clock()
             snapshot = system.snapshot(frame_ids=self._index.frame_ids_of(chunks))
+            self.publish_seconds["snapshot"] += self._clock() - t
             self._dirty_chunks.clear()
         keyframes = trajectory = None
         if self._poses_dirty:
@@ -560,7 +567,9 @@ class SLAMWorker:
         panel = None
         want_panel = force or now - self._last_panel >= 1.0 / self._config.panel_updates_per_s
         if want_panel and self._current_frame is not None and self._T_current is not None:
+            t = self._clock()
             panel = self._render_panel(system)
+            self.publish_seconds["panel"] += self._clock() - t
             self._last_panel = now
         update = ViewUpdate(
             state=dataclasses.replace(self.state, keyframes=len(keyframes) if keyframes is not None else self.state.keyframes),
@@ -579,8 +588,20 @@ class SLAMWorker:
             self._set_state(keyframes=len(keyframes))
         self._session_pending = None
         self._reset_pending = False
+        t = self._clock()
         self._publisher.publish(update)
         self._last_publish = self._clock()
+        self.publish_seconds["publish"] += self._last_publish - t
+        cost = self._last_publish - now
+        self._publish_cost = cost if self._publish_cost is None else 0.7 * self._publish_cost + 0.3 * cost
+
+    def _publish_interval(self) -> float:
+        """Seconds between scene updates while playing: at most ``scene_updates_per_s`` a
+        second, and rarer when an update costs more than ``viewer_time_budget`` of the time."""
+        interval = 1.0 / self._config.scene_updates_per_s
+        if self._publish_cost is not None and self._config.viewer_time_budget > 0:
+            interval = max(interval, self._publish_cost / self._config.viewer_time_budget)
+        return interval
 
     def _render_panel(self, system: Any) -> PanelImages:
         frame = self._current_frame

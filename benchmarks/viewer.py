@@ -3,6 +3,7 @@ worker's FPS with a viewer connected against a headless loop.
 
     python benchmarks/viewer.py                       # scene updates with a 300k-Gaussian map
     python benchmarks/viewer.py --fps --frames 30     # + FPS: app worker vs headless, same data
+    python benchmarks/viewer.py --no-scene --fps --browser   # the same with a real (headless) browser tab
 
 Scene part: a real ``SLAMSystem`` whose ``GaussianMap`` is filled with 300k Gaussians over
 250 creating frames (1200 per frame, as stage 2 at 320x240 inserts). A raw websocket
@@ -192,6 +193,27 @@ def scene_benchmark(args: argparse.Namespace) -> None:
     server.stop()
 
 
+def open_browser(url: str):
+    """Headless Chromium showing ``url`` (software WebGL, as in the tests); returns a closer."""
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    exe = next(p for p in ("/usr/lib/chromium/chromium", "/usr/bin/chromium") if os.path.isfile(p))
+    browser = pw.chromium.launch(
+        executable_path=exe, headless=True,
+        args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
+              "--disable-component-update", "--disable-sync", "--disable-quic", "--no-first-run"],
+    )
+    page = browser.new_page(viewport={"width": 800, "height": 600})
+    page.goto(url)
+
+    def close() -> None:
+        browser.close()
+        pw.stop()
+
+    return close
+
+
 def fps_benchmark(args: argparse.Namespace) -> None:
     from app.server import build_app, slam_session_factory
     from app.worker import Play
@@ -230,12 +252,15 @@ def fps_benchmark(args: argparse.Namespace) -> None:
         factory = slam_session_factory(cfg, seq.width, seq.height, first=Prefetched())
         app = build_app(AppConfig(port=0, data=args.data), factory, out_dir=args.out)
         client = RawClient(app.server.get_port())
+        browser = open_browser(app.url) if args.browser else None
         app.worker.wait_for(lambda s: s.activity == "ready", 300)
         t0 = time.perf_counter()
         app.worker.post(Play())
         s = app.worker.wait_for(lambda s: s.activity in ("finished", "error"), 3600)
         wall = time.perf_counter() - t0
         client.wait_quiet()
+        if browser is not None:
+            browser()
         app.stop()
         client.close()
         if s.error:
@@ -243,6 +268,8 @@ def fps_benchmark(args: argparse.Namespace) -> None:
         print(f"  viewer run: {client.bytes / 1e6:.2f} MB sent in {app.publisher.stats.updates} publications "
               f"({app.publisher.stats.seconds:.2f} s of publishing, {app.publisher.stats.splats_sent:,} splats); "
               f"wall clock from Play to finished: {s.frames_stepped / wall:.2f} FPS")
+        print("  worker seconds on the viewer: " + ", ".join(f"{k} {v:.2f}" for k, v in app.worker.publish_seconds.items())
+              + f" (of {s.busy_seconds:.2f} s busy)")
         return s.frames_stepped / s.busy_seconds
 
     fps = {"headless": [], "viewer": []}
@@ -269,6 +296,7 @@ def main() -> None:
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--browser", action="store_true", help="FPS part: also keep a headless Chromium tab open on the viewer")
     p.add_argument("--out", default="runs/bench_viewer")
     args = p.parse_args()
     torch.set_num_threads(2)

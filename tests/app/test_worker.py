@@ -233,3 +233,36 @@ def test_colour_mode_is_published(fake_factory, recorder, tmp_path):
         w.wait_for(lambda s: recorder.updates and recorder.updates[-1].state.colour_mode == "Semantic", TIMEOUT)
     finally:
         w.stop()
+
+
+def test_slow_publications_are_spaced_to_the_time_budget(fake_factory, tmp_path):
+    # A fake clock (+10 ms per reading) and a publisher that costs 50 ms of it per call:
+    # with no rate cap, the viewer's share of the time must stay near the 5 % budget.
+    t = [0.0]
+
+    def clock():
+        t[0] += 0.01
+        return t[0]
+
+    class SlowPublisher:
+        calls = 0
+
+        def publish(self, update):
+            SlowPublisher.calls += 1
+            t[0] += 0.05
+
+    config = AppConfig(chunk_frames=4, scene_updates_per_s=1e6, viewer_time_budget=0.05)
+    w = SLAMWorker(fake_factory, SlowPublisher(), config, data="fake:400", out_dir=tmp_path, clock=clock)
+    w.start()
+    w.wait_for(lambda s: s.activity == "ready", TIMEOUT)
+    calls_before = SlowPublisher.calls
+    start = t[0]
+    try:
+        w.post(Play())
+        s = w.wait_for(lambda s: s.activity == "finished", TIMEOUT)
+    finally:
+        w.stop()
+    spent = 0.05 * (SlowPublisher.calls - calls_before)
+    assert s.frame == 400
+    assert spent / (t[0] - start) < 0.08
+    assert SlowPublisher.calls - calls_before >= 3  # it still publishes while playing
