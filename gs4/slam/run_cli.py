@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--checkpoint-every", type=int, default=50, help="save map.pt every N frames (0 = only at the end)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any config key, e.g. --set mapping.silhouette_threshold=0.4")
+    parser.add_argument("--resume", default=None, metavar="MAP", help="continue a run from its saved map.pt (same data and config)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -181,6 +182,13 @@ def write_plots(out: Path, metrics: dict, history: list[tuple[int, int]], trajec
     save(fig, "trajectory.png")
 
 
+def _run_meta(reference: dict[int, np.ndarray], timestamps: dict[int, float]) -> dict:
+    """What a resumed run needs besides the system's own state."""
+    from gs4.io import encode_trajectory
+
+    return {"reference_trajectory": encode_trajectory(reference), "timestamps": {str(k): v for k, v in timestamps.items()}}
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
@@ -205,9 +213,22 @@ def run(args: argparse.Namespace) -> int:
     processed: list[int] = []
     reference: dict[int, np.ndarray] = {}
     timestamps: dict[int, float] = {}
+    if args.resume:
+        from gs4.io import decode_trajectory, load_map
+
+        _, saved = load_map(args.resume)
+        last = saved.get("last_frame_index")
+        if last is None or not 0 <= int(last) < len(seq):
+            raise DataError(f"{args.resume}: its last processed frame ({last}) is not a frame of {args.data}")
+        system.resume(args.resume, seq[int(last)])
+        processed = sorted(decode_trajectory(saved["trajectory"]))
+        reference = decode_trajectory(saved.get("reference_trajectory", {"indices": [], "T_world_camera": []}))
+        timestamps = {int(k): float(v) for k, v in saved.get("timestamps", {}).items()}
+        indices = [i for i in indices if i > int(last)]
     rss: dict[str, float | None] = {}
     stop_error: str | None = None
     lost: list[str] = []
+    resumed_frames = len(processed)
     t_start = time.perf_counter()
     bar = tqdm(indices, disable=args.quiet, unit="frame", dynamic_ncols=True, file=sys.stderr)
     try:
@@ -227,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
             if n in (100, 500, 1000):
                 rss[str(n)] = _rss_mb()
             if args.checkpoint_every and n % args.checkpoint_every == 0:
-                system.save(out / "map.pt")
+                system.save(out / "map.pt", _run_meta(reference, timestamps))
             elapsed = time.perf_counter() - t_start
             bar.set_postfix(fps=f"{n / elapsed:.2f}", gaussians=system.num_gaussians, refresh=False)
     except KeyboardInterrupt:
@@ -263,7 +284,8 @@ def run(args: argparse.Namespace) -> int:
         "ate_rmse_cm": metrics.get("ate_rmse_cm"),
         "reconstruction": metrics.get("reconstruction"),
         "num_gaussians": system.num_gaussians,
-        "fps": len(processed) / wall if wall > 0 else None,
+        "fps": (len(processed) - resumed_frames) / wall if wall > 0 else None,
+        "resumed_from": args.resume,
         "wall_seconds": wall,
         "seconds_per_stage": seconds,
         "rss_mb": rss,
@@ -273,7 +295,7 @@ def run(args: argparse.Namespace) -> int:
         "per_frame": metrics.get("per_frame", []),
     }
     torch.set_num_threads(cfg.num_threads)
-    system.save(out / "map.pt")
+    system.save(out / "map.pt", _run_meta(reference, timestamps))
     system.export_ply(out, "map")
     write_tum_trajectory(out / "trajectory.txt", system.trajectory(), timestamps)
     write_plots(out, summary, system.num_gaussians_history, system.trajectory(), reference)

@@ -139,6 +139,9 @@ class SLAMSystem:
         self.failures: list[str] = []
         self.seconds = {"tracking": 0.0, "prediction": 0.0, "mapping": 0.0, "optimisation": 0.0, "evaluation": 0.0}
         self.num_gaussians_history: list[tuple[int, int]] = []
+        #: Poses of frames processed before a resume (the tracker restarts at the last one).
+        self._prefix_trajectory: dict[int, np.ndarray] = {}
+        self.last_frame_index: int | None = None
 
     def reset(self) -> None:
         """Drop the map, the trajectory and every stored frame."""
@@ -165,6 +168,8 @@ class SLAMSystem:
 
     def trajectory(self) -> dict[int, np.ndarray]:
         """The current best T_world_camera [4, 4] of every tracked frame."""
+        if self._prefix_trajectory:
+            return {**self._prefix_trajectory, **self.tracker.trajectory()}
         return self.tracker.trajectory()
 
     # -- the step ---------------------------------------------------------------------
@@ -186,6 +191,7 @@ class SLAMSystem:
             # Keep the last good map: nothing from this frame enters it.
             self.failures.append(f"frame {frame.index}: {track.message}")
             self.frames_processed += 1
+            self.last_frame_index = frame.index
             return StepResult(frame.index, T, False, track.message, False, [], np.zeros(0, np.int64), len(self.map), timings=timings)
 
         touched: list[np.ndarray] = []
@@ -249,6 +255,7 @@ class SLAMSystem:
             self.seconds["evaluation"] += timings["evaluation"]
 
         self.frames_processed += 1
+        self.last_frame_index = frame.index
         self.num_gaussians_history.append((frame.index, len(self.map)))
         ids = np.unique(np.concatenate(touched)) if touched else np.zeros(0, np.int64)
         return StepResult(
@@ -372,6 +379,8 @@ class SLAMSystem:
         return {
             "trajectory": encode_trajectory(self.trajectory()),
             "frames_processed": self.frames_processed,
+            "last_frame_index": self.last_frame_index,
+            "num_gaussians_history": [list(h) for h in self.num_gaussians_history],
             "class_names": list(self.class_names),
             "stage": self._stage,
             "K": self.K.tolist(),
@@ -380,11 +389,45 @@ class SLAMSystem:
             "config": to_dict(self.config),
         }
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, extra_meta: dict | None = None) -> None:
         """Write the map and trajectory (atomically) so a run can be resumed or exported."""
         from gs4.io import save_map
 
-        save_map(path, self.map, self.meta())
+        save_map(path, self.map, {**self.meta(), **(extra_meta or {})})
+
+    def resume(self, path: str | Path, last_frame: Frame) -> dict:
+        """Continue a saved run: its map and trajectory come back; the tracker restarts at
+        the saved pose of ``last_frame`` (the last frame the saved run processed), which is
+        tracked again as the new anchor but not mapped again. Returns the saved meta.
+        """
+        from dataclasses import replace
+
+        from gs4.errors import CheckpointError
+        from gs4.io import decode_trajectory, load_map
+
+        g, meta = load_map(path, device=self.device, num_classes=self.map.num_classes, feature_dim=self.map.feature_dim)
+        if (meta.get("width"), meta.get("height")) != (self.width, self.height) or tuple(meta.get("class_names", ())) != self.class_names:
+            raise CheckpointError(
+                f"{path}: saved at {meta.get('width')}x{meta.get('height')} with classes {meta.get('class_names')}; "
+                f"this run is {self.width}x{self.height} with {list(self.class_names)}"
+            )
+        last = meta.get("last_frame_index")
+        traj = decode_trajectory(meta["trajectory"])
+        if last is None or last not in traj or last != last_frame.index:
+            raise CheckpointError(f"{path}: its last processed frame is {last}, but frame {last_frame.index} was given to resume from")
+        self.map.replace_all(g)
+        self.tracker = make_tracker(replace(self.config.tracker, anchor_first_to_gt=True))
+        anchor = replace(last_frame, T_world_camera=traj[last])
+        track = self.tracker.track(anchor)
+        if not track.ok:
+            raise TrackingError(f"frame {last}: cannot restart tracking from the saved pose: {track.message}")
+        self._prefix_trajectory = {i: T for i, T in traj.items() if i != last}
+        self._stored = {last: last_frame}
+        self._last_frame, self._last_T = last_frame, traj[last]
+        self.frames_processed = int(meta.get("frames_processed", len(traj)))
+        self.last_frame_index = last
+        self.num_gaussians_history = [tuple(h) for h in meta.get("num_gaussians_history", [])]
+        return meta
 
     def export_ply(self, out_dir: str | Path, name: str = "map") -> tuple[Path, Path]:
         """Write ``{name}.ply`` (RGB) and ``{name}_semantic.ply`` (class palette) atomically."""

@@ -156,3 +156,23 @@ def test_semantic_confusion_counts_uncovered_pixels_as_misses():
     assert conf[1, 1] == 1 and conf[1, 0] == 1 and conf[1, 3] == 1
     # class 0: tp 3, fn 1 (missed), fp 1 -> 3/5; class 1: tp 1, fn 2, fp 0 -> 1/3
     assert abs(miou(conf[:, :-1], conf[:, -1]) - (3 / 5 + 1 / 3) / 2) < 1e-9
+
+
+def test_gs4_run_resume_continues_a_saved_run(shared_data, tmp_path):
+    common = ["--data", str(shared_data / "icl_livingroom1_micro"), "--width", str(W), "--height", str(H), "--tracker", "open3d",
+              "--predictor", "baseline", "--opt-iters", "0", "--quiet"]
+    first = tmp_path / "first"
+    r = _cli(["run", *common, "--frames", "4", "--out", str(first)])
+    assert r.returncode == 0, r.stderr
+    n_first = json.loads((first / "metrics.json").read_text())["num_gaussians"]
+    second = tmp_path / "second"
+    r = _cli(["run", *common, "--frames", "8", "--resume", str(first / "map.pt"), "--out", str(second)])
+    assert r.returncode == 0, r.stderr
+    m = json.loads((second / "metrics.json").read_text())
+    assert m["frames"] == 8 and m["evaluated_frames"] == [0, 5]
+    assert m["num_gaussians"] >= n_first and m["ate_rmse_cm"] is not None and m["ate_rmse_cm"] < 5.0
+    traj_lines = (second / "trajectory.txt").read_text().strip().splitlines()[1:]
+    assert len(traj_lines) == 8
+    # the first run's poses are kept as they were
+    first_lines = (first / "trajectory.txt").read_text().strip().splitlines()[1:]
+    assert traj_lines[:3] == first_lines[:3]
