@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -66,7 +67,7 @@ class MapperConfig:
     refine_context: bool = True
     max_refine_gaussians: int = 0  # cap on Gaussians sent to the refiner per frame (0 = no cap; least refined first)
     near_plane: float = 0.01
-    render_backend: str = "auto"
+    render_backend: Literal["auto", "cpu", "cuda", "reference"] = "auto"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.silhouette_threshold <= 1.0:
