@@ -102,35 +102,48 @@ def pixel_bounds(means2d, conics, opacities, depths, valid, n_gauss, width, heig
         packed[g, 11] = i1
 
 
-@njit(cache=True)
-def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y):
-    """Gaussian lists per tile (a counting sort by tile, in Gaussian order).
+@njit(parallel=True, cache=True)
+def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
+    """Gaussian lists per tile (a parallel counting sort by tile, in Gaussian order).
 
     bounds [G, 4]. Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64
-    (values g): tile t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]].
+    (values g): tile t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]], in
+    increasing g. The G Gaussians are split into n_chunks runs counted and filled in
+    parallel; each run writes its own slot range of every tile.
     """
+    n_all = n_views * n_gauss
     n_tiles = tiles_x * tiles_y
-    tile_start = np.zeros(n_views * n_tiles + 1, np.int64)
-    for g in range(n_views * n_gauss):
-        if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
-            continue
-        base = (g // n_gauss) * n_tiles + 1
-        for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
-            for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
-                tile_start[base + ty * tiles_x + tx] += 1
-    for t in range(n_views * n_tiles):
-        tile_start[t + 1] += tile_start[t]
-    pair_gauss = np.empty(tile_start[-1], np.int64)
-    cursor = tile_start[:-1].copy()
-    for g in range(n_views * n_gauss):
-        if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
-            continue
-        base = (g // n_gauss) * n_tiles
-        for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
-            for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
-                t = base + ty * tiles_x + tx
-                pair_gauss[cursor[t]] = g
-                cursor[t] += 1
+    n_slots = n_views * n_tiles
+    chunk = (n_all + n_chunks - 1) // n_chunks
+    counts = np.zeros((n_chunks, n_slots), np.int64)
+    for ch in prange(n_chunks):
+        for g in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+            if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
+                continue
+            base = (g // n_gauss) * n_tiles
+            for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
+                for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
+                    counts[ch, base + ty * tiles_x + tx] += 1
+    tile_start = np.zeros(n_slots + 1, np.int64)
+    cursor = np.empty((n_chunks, n_slots), np.int64)
+    total = 0
+    for t in range(n_slots):
+        tile_start[t] = total
+        for ch in range(n_chunks):
+            cursor[ch, t] = total
+            total += counts[ch, t]
+    tile_start[n_slots] = total
+    pair_gauss = np.empty(total, np.int64)
+    for ch in prange(n_chunks):
+        for g in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+            if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
+                continue
+            base = (g // n_gauss) * n_tiles
+            for ty in range(bounds[g, 2] // tile_size, bounds[g, 3] // tile_size + 1):
+                for tx in range(bounds[g, 0] // tile_size, bounds[g, 1] // tile_size + 1):
+                    t = base + ty * tiles_x + tx
+                    pair_gauss[cursor[ch, t]] = g
+                    cursor[ch, t] += 1
     return tile_start, pair_gauss
 
 

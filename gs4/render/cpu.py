@@ -13,6 +13,7 @@ from gs4.render import _kernels, _project_kernels
 from gs4.render.projection import EPS2D
 
 TILE_SIZE = 16
+BIN_CHUNKS = 16  # runs of Gaussians binned in parallel (any thread count; fixed for determinism)
 
 
 @dataclass
@@ -60,7 +61,7 @@ class _Frame:
             self.bounds, self.packed,
         )
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
-            self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y
+            self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y, BIN_CHUNKS
         )
         n_pairs = self.pair_gauss.shape[0]
         self.pair_data = np.empty((n_pairs, self.packed.shape[1]), dtype)
