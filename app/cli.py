@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=d.out_dir, help="run output folder; exports are written under it (default: %(default)s)")
     parser.add_argument("--width", type=int, default=None, help="processing width (default: the config's data.width)")
     parser.add_argument("--height", type=int, default=None, help="processing height (default: the config's data.height)")
+    parser.add_argument("--frames", type=int, default=None, help="process at most N frames (default: the config's data.frames)")
+    parser.add_argument("--stride", type=int, default=None, help="take every k-th frame (default: the config's data.stride)")
     parser.add_argument("--stage", type=int, choices=(2, 3, 4), default=None, help="initial prediction stage")
     parser.add_argument("--chunk-frames", type=int, default=d.chunk_frames, help="frames per splat chunk (default: %(default)s)")
     parser.add_argument("--colour", choices=COLOUR_MODES, default=d.colour_mode, help="initial colour mode")
@@ -58,7 +60,8 @@ def start(args: argparse.Namespace):
     from gs4.slam.config import load_system_config
 
     config = config_from_args(args)
-    overrides = {"stage": args.stage} if args.stage is not None else {}
+    given = {"stage": args.stage, "data.frames": args.frames, "data.stride": args.stride}
+    overrides = {k: v for k, v in given.items() if v is not None}
     system_config = load_system_config(args.config, overrides)
     width = config.width if config.width is not None else system_config.data.width
     height = config.height if config.height is not None else system_config.data.height

@@ -149,8 +149,28 @@ def build_app(config: AppConfig, session_factory: SessionFactory, *, out_dir: st
     return App(server=server, worker=worker, scene=scene, gui=gui, publisher=publisher, config=config)
 
 
+class SequenceView:
+    """Every ``stride``-th frame of a sequence, at most ``frames`` of them (0 = all), as
+    ``gs4 run`` takes them (``data.stride`` / ``data.frames``); frames keep their own index."""
+
+    def __init__(self, sequence: Any, frames: int = 0, stride: int = 1) -> None:
+        self._seq = sequence
+        indices = list(range(0, len(sequence), max(1, int(stride))))
+        self._indices = indices[:frames] if frames > 0 else indices
+        self.K, self.width, self.height = sequence.K, sequence.width, sequence.height
+        self.class_names = sequence.class_names
+        self.name = getattr(sequence, "name", "")
+
+    def __len__(self) -> int:
+        return len(self._indices)
+
+    def __getitem__(self, i: int) -> Any:
+        return self._seq[self._indices[i]]
+
+
 def slam_session_factory(system_config: Any, width: int | None, height: int | None, first: Any = None) -> SessionFactory:
-    """Sessions backed by :class:`gs4.slam.system.SLAMSystem` on ``open_sequence(spec)``.
+    """Sessions backed by :class:`gs4.slam.system.SLAMSystem` on ``open_sequence(spec)``,
+    taking the frames ``system_config.data`` selects.
 
     ``first`` is an already opened sequence to use for the first spec (the CLI opens it to
     fail fast on a bad path).
@@ -159,9 +179,12 @@ def slam_session_factory(system_config: Any, width: int | None, height: int | No
     from gs4.slam.system import SLAMSystem
 
     opened = {"seq": first}
+    data = system_config.data
 
     def factory(spec: str) -> Session:
         seq = opened.pop("seq", None) or open_sequence(spec, width=width, height=height)
+        if data.frames > 0 or data.stride > 1:
+            seq = SequenceView(seq, data.frames, data.stride)
         system = SLAMSystem(system_config, K=seq.K, width=seq.width, height=seq.height, class_names=seq.class_names)
         return Session(spec=spec, sequence=seq, system=system)
 

@@ -473,12 +473,12 @@ class SLAMWorker:
         self._dirty_chunks.update(self._index.chunks_of(np.asarray(result.touched_frame_ids)).tolist())
         self._poses_dirty = True
         if result.is_keyframe:
-            self._thumbnails[i] = _thumbnail(frame.rgb, self._config.thumbnail_width)
+            self._thumbnails[int(frame.index)] = _thumbnail(frame.rgb, self._config.thumbnail_width)
         if frame.T_world_camera is not None and pose_ok:
             if self._T_align is None:
                 # Show the reference in the estimate's world: align the first frames.
                 self._T_align = self._T_current @ np.linalg.inv(frame.T_world_camera)
-            self._reference[i] = self._T_align @ frame.T_world_camera
+            self._reference[int(frame.index)] = self._T_align @ frame.T_world_camera
         changes: dict[str, Any] = dict(
             frame=i + 1,
             num_gaussians=int(result.num_gaussians),
@@ -487,7 +487,7 @@ class SLAMWorker:
         )
         ev = result.eval
         if ev and ev.get("psnr") is not None:
-            changes.update(last_psnr=float(ev["psnr"]), last_psnr_frame=i)
+            changes.update(last_psnr=float(ev["psnr"]), last_psnr_frame=int(frame.index))
         continuing = self._playing or self._pending_steps > 0
         self._publish(force=not continuing or len(self._queue) > 0, extra_state=changes)
         t1 = self._clock()

@@ -53,3 +53,35 @@ def test_app_publishes_the_scene_and_gui(fake_factory, tmp_path):
     finally:
         app.stop()
     assert not w.alive
+
+
+def test_sequence_view_takes_frames_like_gs4_run(fake_factory):
+    from app.server import SequenceView
+
+    seq = fake_factory("fake:12").sequence
+    view = SequenceView(seq, frames=4, stride=3)
+    assert len(view) == 4 and [view[i].index for i in range(4)] == [0, 3, 6, 9]
+    assert len(SequenceView(seq, frames=0, stride=5)) == 3
+    assert view.width == seq.width and view.class_names == seq.class_names
+
+
+def test_strided_frames_keep_their_index_in_the_worker(fake_factory, recorder, tmp_path):
+    from app.server import SequenceView
+    from app.worker import Session, SLAMWorker
+
+    def factory(spec):
+        s = fake_factory(spec)
+        return Session(spec=spec, sequence=SequenceView(s.sequence, stride=2), system=s.system)
+
+    w = SLAMWorker(factory, recorder, AppConfig(chunk_frames=4), data="fake:12", out_dir=tmp_path)
+    w.start()
+    try:
+        w.wait_for(lambda s: s.activity == "ready", TIMEOUT)
+        w.post(Step(3))
+        s = w.wait_for(lambda s: s.frame == 3 and s.activity == "paused", TIMEOUT)
+        assert s.num_frames == 6 and s.last_psnr_frame == 0
+        last = [u for u in recorder.updates if u.trajectory is not None][-1]
+        assert sorted(last.trajectory) == [0, 2, 4] and sorted(last.reference) == [0, 2, 4]
+        assert sorted(last.thumbnails) == [0]
+    finally:
+        w.stop()
