@@ -72,7 +72,7 @@ def main() -> int:
     ap.add_argument("--offset", type=int, default=15)
     ap.add_argument("--sizes", nargs="+", default=["320x240", "640x480"])
     ap.add_argument("--stages", nargs="+", type=int, default=[2, 3, 4])
-    ap.add_argument("--baseline-radius", type=float, default=0.5, help="baseline radius as a fraction of the token footprint")
+    ap.add_argument("--baseline-radius", type=float, default=0.7, help="baseline radius as a fraction of the token footprint (0.7: best on the validation seeds)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cache", default=".cache/predictor_scenes")
     ap.add_argument("--json", default=None)

@@ -15,7 +15,7 @@ model:
   attn_heads: 4
   window: 8
   stages: [2, 3, 4]
-  radius_factor: 0.5
+  radius_factor: 0.7      # initial radius (x token footprint), the baseline's best factor
   init_opacity: 0.9
 data:
   cache_dir: .cache/predictor_scenes
@@ -29,17 +29,18 @@ data:
   spec_extra: noise=1
   min_scenes: 16          # start when 16 scenes are cached; pick up the rest as they are rendered
   rescan_every: 50
+  augment: true           # mirror + colour jitter (turned on at step 600 of the shipped run, see below)
   views: 3
   min_offset: 3
   max_offset: 15
 loss:
-  rgb_mse: 1.0
+  rgb_mse: 10.0         # x10 over the paper: with 1.0 the depth L1 (metres) dominated and PSNR fell below the start
   ssim: 0.0             # (1 - SSIM) can stand in for the perceptual term (no VGG/LPIPS weights here); off: it costs ~1/6 of a CPU step
   depth_l1: 1.0
   semantic_ce: 0.1
   token_seg: 1.0
 curriculum:             # the paper's low-to-high resolution schedule, scaled to a shared 2-core CPU
-  - {steps: 1000, width: 160, height: 120}
+  - {steps: 1200, width: 160, height: 120}
   - {steps: 150, width: 224, height: 168}
 batch_size: 4
 lr: 0.001

@@ -11,8 +11,11 @@ The baseline ("one isotropic Gaussian per token at its back-projected pixel with
 pixel's colour, radius from the pixel footprint, opacity 0.9") puts one Gaussian at the
 back-projected token pixel, with the token colour, isotropic standard deviation
 ``radius_factor * S * z / fx`` (the patch footprint at depth z, times the factor) and
-opacity 0.9. The learned predictor starts from exactly these values and predicts
-corrections, so an untrained predictor renders what the baseline renders.
+opacity 0.9. The default factor 0.7 is the best of 0.35 / 0.5 / 0.7 / 1.0 on the validation
+scenes (seeds 900000-900002, training distribution; stage 2, 320x240: 18.7 / 25.4 / 26.8 /
+25.0 dB at the input view), so the learned model is compared with the strongest variant.
+The learned predictor starts from these values (with its own ``radius_factor``) and
+predicts corrections, so an untrained predictor renders what the baseline renders.
 """
 
 from __future__ import annotations
@@ -128,7 +131,7 @@ def frame_tensors(frame: Frame, T_world_camera: np.ndarray | torch.Tensor | None
 class BaselinePredictor:
     """The non-learned baseline: one isotropic Gaussian per token (see the module docstring)."""
 
-    def __init__(self, num_classes: int = 20, feature_dim: int = 64, radius_factor: float = 0.5, opacity: float = 0.9,
+    def __init__(self, num_classes: int = 20, feature_dim: int = 64, radius_factor: float = 0.7, opacity: float = 0.9,
                  device="cpu") -> None:
         self.num_classes = int(num_classes)
         self.feature_dim = int(feature_dim)

@@ -85,6 +85,10 @@ class PredictorDataConfig:
     min_scenes: int = 0
     #: Steps between looks for newly cached scenes (with min_scenes > 0).
     rescan_every: int = 50
+    #: Augment samples: mirror the scene left-right (images flipped, cx and poses mirrored
+    #: consistently) with probability 0.5, and jitter brightness / contrast / colour balance
+    #: (the same for every view of a sample).
+    augment: bool = True
     #: Supervision views per sample (the input view + views - 1 nearby views).
     views: int = 3
     min_offset: int = 3
@@ -235,6 +239,29 @@ def resize_views(scene: Scene, idx: list[int], width: int, height: int) -> tuple
     return np.stack(rgb), np.stack(depth), np.stack(labels), K
 
 
+def augment_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
+                  rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """Mirror and colour-jitter the views of one sample consistently.
+
+    rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. Mirroring flips
+    every image left-right, sets cx' = W - 1 - cx and conjugates the poses with
+    S = diag(-1, 1, 1, 1) (the mirrored scene seen by mirrored cameras: still rigid poses).
+    """
+    if rng.random() < 0.5:
+        W = rgb.shape[2]
+        rgb, depth, labels = rgb[:, :, ::-1], depth[:, :, ::-1], labels[:, :, ::-1]
+        K = K.copy()
+        K[0, 2] = W - 1 - K[0, 2]
+        S = np.diag([-1.0, 1.0, 1.0, 1.0])
+        T = S @ T @ S
+    gain = rng.uniform(0.75, 1.25) * rng.uniform(0.9, 1.1, size=3)
+    contrast = rng.uniform(0.8, 1.2)
+    mean = rgb.mean(axis=(0, 1, 2), keepdims=True)
+    rgb = np.clip((rgb - mean) * contrast + mean, 0.0, 1.0) * gain
+    return (np.ascontiguousarray(np.clip(rgb, 0.0, 1.0), dtype=np.float32), np.ascontiguousarray(depth),
+            np.ascontiguousarray(labels), K, np.ascontiguousarray(T))
+
+
 @dataclass
 class Batch:
     """B samples: input frames and each sample's supervision views (views[b] is a ViewTargets)."""
@@ -266,6 +293,8 @@ def draw_batch(scenes: list[Scene], cfg: PredictorDataConfig, batch_size: int, w
             idx.append(min(max(i + k, 0), n - 1))
         rgb, depth, labels, K = resize_views(scene, idx, width, height)
         T = scene.T_world_camera[idx]
+        if cfg.augment:
+            rgb, depth, labels, K, T = augment_views(rgb, depth, labels, K, T, rng)
         rgb_t, depth_t, lab_t = torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(labels)
         K_t = torch.from_numpy(K).float()
         T_t = torch.from_numpy(T).float()

@@ -63,7 +63,7 @@ def test_tokens_without_depth_are_dropped_and_counts(model):
 
 def test_baseline_means_project_to_token_centres():
     f = _frame(hole=False)
-    g = BaselinePredictor().predict(f, stage=2)
+    g = BaselinePredictor(radius_factor=0.5).predict(f, stage=2)
     uv, z = project_points(g.means.double(), torch.from_numpy(f.K), torch.from_numpy(f.T_world_camera))
     ys, xs = np.meshgrid(np.arange(8) * 8 + 3.5, np.arange(12) * 8 + 3.5, indexing="ij")
     np.testing.assert_allclose(uv[:, 0].numpy(), xs.reshape(-1), atol=1e-4)

@@ -133,3 +133,33 @@ def test_torchrun_two_cpu_processes(tmp_path):
     assert ck["step"] == 2 and len(ck["rng"]) == 2
     # Each process drew its own samples (its own data stream).
     assert ck["rng"][0]["numpy_gen"] != ck["rng"][1]["numpy_gen"]
+
+
+def test_mirror_augmentation_keeps_multiview_geometry():
+    """A point seen in two views projects to mirrored pixels after the augmentation."""
+    from gs4.train.predictor import augment_views
+
+    H, W = 12, 16
+    K = np.array([[20.0, 0, 7.3], [0, 20.0, 5.5], [0, 0, 1]])
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, :3, 3] = [0.2, 0.1, 0.0]
+    c, s = np.cos(0.3), np.sin(0.3)
+    T[1, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    X = np.array([0.3, -0.1, 2.0, 1.0])
+
+    def project(K, T_wc, X):
+        p = np.linalg.inv(T_wc) @ X
+        return K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]
+
+    rgb = np.random.default_rng(0).random((2, H, W, 3)).astype(np.float32)
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        flip = rng.random() < 0.5
+        rng = np.random.default_rng(seed)
+        _, _, _, K2, T2 = augment_views(rgb, np.ones((2, H, W), np.float32), np.zeros((2, H, W), np.int64), K, T, rng)
+        for v in range(2):
+            u, vv = project(K, T[v], X)
+            X2 = np.diag([-1.0, 1, 1, 1]) @ X if flip else X
+            u2, vv2 = project(K2, T2[v], X2)
+            np.testing.assert_allclose([u2, vv2], [W - 1 - u if flip else u, vv], atol=1e-9)
+            assert np.allclose(T2[v, :3, :3] @ T2[v, :3, :3].T, np.eye(3)) and np.linalg.det(T2[v, :3, :3]) > 0
