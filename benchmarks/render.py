@@ -8,8 +8,10 @@ Prints, for 320x240 / 50k and 640x480 / 200k Gaussians (RGB + depth + alpha): fo
 (with and without autograd), forward + backward, peak extra memory, the pixel-Gaussian
 pairs that contributed, the arithmetic floor (pairs x 35 flop at the machine's measured
 2-thread float32 GEMM rate) and time / floor, the 20-channel semantic cost relative to RGB,
-a 4-view batch, and the ratio to the pure-PyTorch reference rasteriser. Timings are
-medians; on a shared machine they may be inflated (the 1-minute load is printed).
+a 4-view batch, the ratio to the pure-PyTorch reference rasteriser, and the start-up
+cost (numba compile with an empty cache, and cache load). Timings are the best of
+``--reps`` runs, with the median and the CPU time (all threads) beside them; on a shared
+machine they are inflated (the 1-minute load average is printed).
 """
 
 from __future__ import annotations
@@ -80,14 +82,32 @@ def make_scene(width: int, height: int, n_gauss: int, n_dim: int = 3, seed: int 
     return t(means), t(quats), t(sigma), t(opacities), t(colors), t(viewmat[None]), t(K[None])
 
 
-def median_time(fn, reps: int) -> float:
+class Timing(float):
+    """Best wall time of the repetitions (a float, seconds), with the median wall time and
+    the median process CPU time (all threads) attached: on a shared machine the best and
+    the CPU time are the figures least disturbed by other work."""
+
+    median: float
+    cpu: float
+
+
+def median_time(fn, reps: int) -> Timing:
     fn()
-    times = []
+    walls, cpus = [], []
     for _ in range(reps):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    out = Timing(min(walls))
+    out.median = float(np.median(walls))
+    out.cpu = float(np.median(cpus))
+    return out
+
+
+def _fmt(t: Timing) -> str:
+    return f"{t * 1e3:7.1f} ms (median {t.median * 1e3:.1f}, CPU {t.cpu * 1e3:.1f})"
 
 
 def gemm_flops(reps: int = 5) -> float:
@@ -224,9 +244,9 @@ def main() -> None:
         print(f"\n== {width}x{height}, {n_gauss} Gaussians, RGB + depth + alpha ==")
         print(f"visible {s.n_visible}, tile pairs {s.n_tile_pairs}, contributing pixel-Gaussian pairs "
               f"{s.n_contributing} ({s.n_contributing / n_pix:.1f} per pixel)")
-        print(f"forward (no grad)   {times['fwd_nograd'] * 1e3:8.1f} ms")
-        print(f"forward (autograd)  {times['fwd'] * 1e3:8.1f} ms   target <= {fwd_target * 1e3:.0f} ms")
-        print(f"forward + backward  {times['fwd_bwd'] * 1e3:8.1f} ms   target <= {bwd_target * 1e3:.0f} ms")
+        print(f"forward (no grad)   {_fmt(times['fwd_nograd'])}")
+        print(f"forward (autograd)  {_fmt(times['fwd'])}   target <= {fwd_target * 1e3:.0f} ms")
+        print(f"forward + backward  {_fmt(times['fwd_bwd'])}   target <= {bwd_target * 1e3:.0f} ms")
         print(f"arithmetic floor    {floor * 1e3:8.2f} ms   forward / floor {times['fwd'] / floor:.0f}x, "
               f"forward+backward / floor {times['fwd_bwd'] / floor:.0f}x; "
               f"{times['fwd'] * 1e9 / s.n_contributing:.1f} ns per contributing pair (forward)")
