@@ -2,8 +2,9 @@
 
 It projects with explicit 3x3 matrices (cov3d = R S S^T R^T, cov_cam = W cov3d W^T,
 cov2d = J cov_cam J^T + 0.3 I) and composites every pixel against every Gaussian (or,
-with ``tile_size``, against the Gaussians whose 3-sigma-style box can reach the tile) by
-sorting by depth and taking cumulative products. Autograd gives its gradients.
+with ``tile_size``, against the Gaussians whose alpha >= 1/255 box can reach the tile)
+by sorting by depth (ties in index order, as the CPU kernel breaks them) and taking
+cumulative products. Autograd gives its gradients.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def _project_one(means, quats, scales, viewmat, K, width, height, near_plane, fa
 
 def _composite(pix, mean2d, conic, z, opacities, colors, valid):
     """pix [P, 2] pixel centres -> colors [P, D], alpha [P], depth [P] (Gaussians in any order)."""
-    order = torch.argsort(torch.where(valid, z, torch.full_like(z, math.inf)))
+    order = torch.argsort(torch.where(valid, z, torch.full_like(z, math.inf)), stable=True)
     order = order[valid[order]]
     mean2d, conic, z, o, col = mean2d[order], conic[order], z[order], opacities[order], colors[order]
     d = mean2d[None, :, :] - pix[:, None, :]  # [P, M, 2]
