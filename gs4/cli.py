@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("gs4.slam.run_cli", "run the SLAM system headless and evaluate it"),
     "synth": ("gs4.data.synthetic.cli", "write built-in synthetic labelled scenes as TUM-layout folders"),
     "export": ("gs4.io.export_cli", "write map.ply and map_semantic.ply from a saved map"),
+    "app": ("app.cli", "the interactive viewer (same as gs4-app)"),
     "train": ("", "train a network: 'gs4 train predictor' or 'gs4 train refiner'"),
 }
 TRAIN_COMMANDS: dict[str, tuple[str, str]] = {

@@ -89,7 +89,8 @@ class OptimiseResult:
 
     T_world_cameras [V, 4, 4] float64: refined poses (the inputs when poses are fixed);
     losses: the loss at each iteration, before its step; ``num_gaussians``: how many map
-    rows were optimised (and written back).
+    rows were optimised (and written back); ``touched_frame_ids`` [T] int64: the creating
+    frames of those rows (what a viewer must re-send).
     """
 
     T_world_cameras: np.ndarray
@@ -97,6 +98,7 @@ class OptimiseResult:
     timings: dict[str, float] = field(default_factory=dict)
     num_gaussians: int = 0
     frame_indices: list[int] = field(default_factory=list)
+    touched_frame_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def _validate_config(config: OptimiserConfig) -> None:
@@ -351,7 +353,8 @@ def optimise(
             raise TrackingError(f"optimise: the optimised Gaussians or poses of frames {indices} are not finite; the map was left unchanged")
         gaussian_map.update(rows, new)
     timings["total"] = time.perf_counter() - t_start
-    return OptimiseResult(T_new if joint else T0.copy(), losses, timings, int(rows.numel()), indices)
+    touched = torch.unique(sub.frame_id).cpu().numpy().astype(np.int64)
+    return OptimiseResult(T_new if joint else T0.copy(), losses, timings, int(rows.numel()), indices, touched)
 
 
 def apply_pose_corrections(

@@ -298,8 +298,7 @@ class SLAMSystem:
                 self.tracker.apply_refined_poses({i: np.asarray(T) for i, T in zip(chosen, result.T_world_cameras)})
             except TrackingError as exc:
                 self.failures.append(f"pose feedback rejected: {exc}")
-        touched = torch.unique(self.map.view().frame_id).cpu().numpy() if len(self.map) else np.zeros(0, np.int64)
-        return OptimiseReport(iterations, chosen, [float(v) for v in result.losses], seconds, touched.astype(np.int64))
+        return OptimiseReport(iterations, chosen, [float(v) for v in result.losses], seconds, result.touched_frame_ids)
 
     def optimise_now(self, iterations: int) -> OptimiseReport:
         """Run ``iterations`` optimisation steps on the top-k stored keyframes and the last frame."""
@@ -316,8 +315,7 @@ class SLAMSystem:
         """Numpy copies of all Gaussians, or of those created by ``frame_ids`` [T]."""
         g = self.map.view()
         if frame_ids is not None and len(g):
-            ids = torch.as_tensor(np.asarray(frame_ids, dtype=np.int64), device=g.means.device)
-            g = g.select(torch.isin(g.frame_id, ids))
+            g = g.select(self._rows_of_frames(g.frame_id, np.asarray(frame_ids, dtype=np.int64)))
         with torch.no_grad():
             R = quat_to_rotmat(g.quats)
             S = g.scales
@@ -339,6 +337,21 @@ class SLAMSystem:
                 refine_count=g.refine_count.cpu().numpy().astype(np.int64),
                 version=self.map.version,
             )
+
+    @staticmethod
+    def _rows_of_frames(frame_id: torch.Tensor, ids: np.ndarray) -> torch.Tensor:
+        """Row indices [M] of the Gaussians created by frames ``ids``. frame_id: [N].
+
+        The map appends frame by frame and compacts in order, so frame_id is normally
+        non-decreasing and the rows are found by binary search; otherwise by a set test.
+        """
+        ids_t = torch.as_tensor(np.unique(ids), device=frame_id.device)
+        if frame_id.numel() < 2 or bool((frame_id[1:] >= frame_id[:-1]).all()):
+            lo = torch.searchsorted(frame_id, ids_t, side="left")
+            hi = torch.searchsorted(frame_id, ids_t, side="right")
+            spans = [torch.arange(int(a), int(b), device=frame_id.device) for a, b in zip(lo.tolist(), hi.tolist()) if b > a]
+            return torch.cat(spans) if spans else torch.zeros(0, dtype=torch.int64, device=frame_id.device)
+        return torch.nonzero(torch.isin(frame_id, ids_t), as_tuple=False)[:, 0]
 
     @torch.no_grad()
     def render_view(self, T_world_camera: np.ndarray, K: np.ndarray | None = None, width: int | None = None, height: int | None = None) -> RenderedView:

@@ -176,3 +176,13 @@ def test_gs4_run_resume_continues_a_saved_run(shared_data, tmp_path):
     # the first run's poses are kept as they were
     first_lines = (first / "trajectory.txt").read_text().strip().splitlines()[1:]
     assert traj_lines[:3] == first_lines[:3]
+
+
+def test_rows_of_frames_sorted_and_unsorted():
+    import torch
+
+    fid = torch.tensor([0, 0, 1, 3, 3, 3, 7])
+    rows = SLAMSystem._rows_of_frames(fid, np.array([3, 0, 5]))
+    assert sorted(rows.tolist()) == [0, 1, 3, 4, 5]
+    shuffled = torch.tensor([3, 0, 7, 0, 3])
+    assert sorted(SLAMSystem._rows_of_frames(shuffled, np.array([0, 7])).tolist()) == [1, 2, 3]
