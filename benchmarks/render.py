@@ -254,8 +254,9 @@ def main() -> None:
 
         sem = make_scene(width, height, n_gauss, n_dim=20)
         sem_times = run_case(rasterize, sem, width, height, args.reps)
-        print(f"20-channel semantic: forward {sem_times['fwd'] * 1e3:.1f} ms ({sem_times['fwd'] / times['fwd']:.2f}x RGB), "
-              f"forward + backward {sem_times['fwd_bwd'] * 1e3:.1f} ms ({sem_times['fwd_bwd'] / times['fwd_bwd']:.2f}x RGB)"
+        print(f"20-channel semantic: forward {_fmt(sem_times['fwd'])} = {sem_times['fwd'] / times['fwd']:.2f}x RGB "
+              f"(CPU {sem_times['fwd'].cpu / times['fwd'].cpu:.2f}x), forward + backward {_fmt(sem_times['fwd_bwd'])} = "
+              f"{sem_times['fwd_bwd'] / times['fwd_bwd']:.2f}x RGB (CPU {sem_times['fwd_bwd'].cpu / times['fwd_bwd'].cpu:.2f}x)"
               f"   target <= 1.5x")
 
         if width == 320:
@@ -264,7 +265,7 @@ def main() -> None:
             vms[:, 0, 3] += torch.tensor([0.0, 0.02, 0.04, 0.06])
             batch = (m, q, sc, o, col, vms, K.repeat(4, 1, 1))
             b_times = run_case(rasterize, batch, width, height, args.reps)
-            print(f"4-view batch: forward {b_times['fwd'] * 1e3:.1f} ms, forward + backward {b_times['fwd_bwd'] * 1e3:.1f} ms")
+            print(f"4-view batch: forward {_fmt(b_times['fwd'])}, forward + backward {_fmt(b_times['fwd_bwd'])}")
 
         if not args.skip_reference:
             ref_reps = 1

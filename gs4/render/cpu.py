@@ -70,6 +70,10 @@ class _Frame:
             self.tile_start, self.pair_gauss, self.packed, colors, n_gauss, self.pair_data, self.pair_colors
         )
 
+    def release_forward_only(self) -> None:
+        """Drop what only the forward pass reads (the backward needs valid and the pair lists)."""
+        self.means2d = self.conics = self.depths = self.bounds = self.packed = None
+
 
 class RasterizeCPU(torch.autograd.Function):
     """Project and composite; differentiable w.r.t. means, quats, scales, opacities,
@@ -96,10 +100,12 @@ class RasterizeCPU(torch.autograd.Function):
             n_gauss, width, height, TILE_SIZE, frame.tiles_x, frame.tiles_y,
             out_colors, out_depths, out_T, out_last, tile_pairs,
         )
+        n_visible = int((frame.bounds[:, 1] >= frame.bounds[:, 0]).sum()) if stats is not None else 0
+        frame.release_forward_only()
         if stats is not None:
             stats.append(
                 RasterStats(
-                    n_visible=int((frame.bounds[:, 1] >= frame.bounds[:, 0]).sum()),
+                    n_visible=n_visible,
                     n_tile_pairs=int(frame.pair_gauss.shape[0]),
                     n_contributing=int(tile_pairs.sum()),
                 )
