@@ -89,8 +89,11 @@ class TrackerConfig:
     keyframe_rotation_deg: float = 10.0
     #: ... or this many frames passed ...
     keyframe_max_gap: int = 10
-    #: ... or its inlier fraction against the keyframe fell below this.
-    keyframe_min_fitness: float = 0.5
+    #: ... or its inlier fraction against the keyframe fell below this fraction of the
+    #: first frame's inlier fraction against it (relative, because the absolute value
+    #: mostly measures depth noise: 0.4-0.7 between neighbouring frames of a Kinect-like
+    #: sensor at 2-4 m, near 1 on clean depth).
+    keyframe_fitness_drop: float = 0.7
     #: Loop-closure / nearby-keyframe candidates: camera centres within this distance ...
     loop_search_radius_m: float = 1.0
     #: ... and optical axes within this angle.
@@ -201,7 +204,7 @@ def _validate_config(config: TrackerConfig) -> None:
         v = getattr(config, name)
         if not v > 0:
             raise ConfigError(f"tracker.{name}: must be positive, got {v!r}")
-    for name in ("min_valid_depth_fraction", "min_fitness", "keyframe_min_fitness", "edge_min_overlap"):
+    for name in ("min_valid_depth_fraction", "min_fitness", "keyframe_fitness_drop", "edge_min_overlap"):
         v = getattr(config, name)
         if not 0.0 <= v <= 1.0:
             raise ConfigError(f"tracker.{name}: must lie in [0, 1], got {v!r}")
@@ -312,6 +315,8 @@ class _Keyframe:
     T_world_camera: np.ndarray  # [4, 4]
     image: Any  # o3d.t.geometry.RGBDImage (depth Float32 metres; colour Float32 for hybrid)
     depth: Any  # o3d.t.geometry.Image, the same depth
+    #: Inlier fraction of the first frame registered to this keyframe (the noise level).
+    reference_fitness: float | None = None
 
 
 @dataclass
@@ -477,11 +482,13 @@ class Open3DTracker(Tracker):
         self._records[i] = _Record(kf_pos, reg.T_target_source, True)
         head = f"frame {i}: tracked against keyframe {kf.frame_index} (fitness {reg.fitness:.2f})"
         kdt, kdr = pose_change(kf.T_world_camera, T_world_cur)
+        if kf.reference_fitness is None:
+            kf.reference_fitness = reg.fitness
         make_kf = (
             kdt > cfg.keyframe_translation_m
             or kdr > cfg.keyframe_rotation_deg
             or i - kf.frame_index >= cfg.keyframe_max_gap
-            or reg.fitness < cfg.keyframe_min_fitness
+            or reg.fitness < cfg.keyframe_fitness_drop * kf.reference_fitness
         )
         if make_kf:
             msgs, lp = self._add_keyframe(i, image, depth_img, timings)
