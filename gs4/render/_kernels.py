@@ -468,14 +468,26 @@ def rasterize_backward(
                     pair_grad[idx, 7 + k] = g_col[k]
 
 
-@njit(cache=True)
-def reduce_pair_grads(pair_gauss, pair_grad, n_gauss, grad_g, grad_n):
-    """Sum pair_grad [n_pairs, 7 + D] into grad_g [G, 6] and grad_n [N, 1 + D] (zeroed)."""
+@njit(parallel=True, cache=True)
+def reduce_pair_grads(pair_gauss, pair_grad, n_gauss, n_chunks, grad_g, grad_n):
+    """Sum pair_grad [n_pairs, 7 + D] into grad_g [G, 6] and grad_n [N, 1 + D] (zeroed).
+
+    The Gaussians are split into n_chunks ranges of n (one per thread: every task scans
+    all pairs, so more tasks cost more than they save); each task adds only the pairs of
+    its range, so tasks never write the same row, and every row sums its pairs in pair
+    order whatever the thread count (deterministic).
+    """
     n_dim = grad_n.shape[1]
-    for idx in range(pair_gauss.shape[0]):
-        g = pair_gauss[idx]
-        n = g % n_gauss
-        for f in range(N_GRAD_G):
-            grad_g[g, f] += pair_grad[idx, f]
-        for f in range(n_dim):
-            grad_n[n, f] += pair_grad[idx, N_GRAD_G + f]
+    chunk = (n_gauss + n_chunks - 1) // n_chunks
+    for ch in prange(n_chunks):
+        lo = ch * chunk
+        hi = min(lo + chunk, n_gauss)
+        for idx in range(pair_gauss.shape[0]):
+            g = pair_gauss[idx]
+            n = g % n_gauss
+            if n < lo or n >= hi:
+                continue
+            for f in range(N_GRAD_G):
+                grad_g[g, f] += pair_grad[idx, f]
+            for f in range(n_dim):
+                grad_n[n, f] += pair_grad[idx, N_GRAD_G + f]

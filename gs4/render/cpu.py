@@ -146,7 +146,7 @@ class RasterizeCPU(torch.autograd.Function):
         )
         gg = np.zeros((g, _kernels.N_GRAD_G), np.float64)
         gn = np.zeros((n_gauss, 1 + d), np.float64)
-        _kernels.reduce_pair_grads(frame.pair_gauss, pair_grad, n_gauss, gg, gn)
+        _kernels.reduce_pair_grads(frame.pair_gauss, pair_grad, n_gauss, n_threads, gg, gn)
         v_means = np.empty((n_gauss, 3), np.float64)
         v_quats = np.empty((n_gauss, 4), np.float64)
         v_scales = np.empty((n_gauss, 3), np.float64)

@@ -101,3 +101,24 @@ def test_pose_gradient_descends(random_scene):
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.5 * losses[0]
+
+
+def test_gradients_do_not_depend_on_thread_count(random_scene):
+    scene, w, h = random_scene(300, 14, width=64, height=48)
+    results = []
+    threads = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            leaves = [t.clone().requires_grad_(True) for t in scene[:6]]
+            out = rasterize(*leaves, scene[6], w, h, backend="cpu")
+            grads = torch.autograd.grad(_weighted_loss(out, _weights(out, 3)), leaves)
+            results.append((out, grads))
+    finally:
+        torch.set_num_threads(threads)
+    (out1, g1), (out2, g2) = results
+    for a, b in zip(out1, out2):
+        assert torch.equal(a, b)
+    for name, a, b in zip(NAMES[:5], g1[:5], g2[:5]):
+        assert torch.equal(a, b), name
+    torch.testing.assert_close(g1[5], g2[5], rtol=1e-5, atol=1e-6)  # per-thread partial sums
