@@ -52,26 +52,29 @@ def speed(width: int, height: int, frames: int, seeds: list[int]) -> tuple[float
     return n / total, build / len(seeds)
 
 
-def _presence(seed: int) -> tuple[np.ndarray, str]:
+def _presence(seed: int) -> tuple[np.ndarray, np.ndarray, str]:
     seq = open_synthetic(f"seed={seed},frames=100,threads=1")
+    faces = seq.geometry().face_labels
+    in_scene = np.zeros(20, dtype=bool)
+    in_scene[np.unique(faces[faces < 20])] = True
     seen = np.zeros(20, dtype=bool)
-    for i in range(0, 100, 10):
+    for i in range(0, 100, 5):
         lab = seq.labels_at(i, 320, 240)
         ids, counts = np.unique(lab, return_counts=True)
         for c, k in zip(ids, counts):
             if c < 20 and k >= 20:
                 seen[c] = True
-    return seen.astype(np.float64), seq.room
+    return seen.astype(np.float64), in_scene.astype(np.float64), seq.room
 
 
-def class_frequency(scenes: int, workers: int) -> tuple[np.ndarray, dict]:
+def class_frequency(scenes: int, workers: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(share of scenes seeing each class on screen, share holding it in the mesh, room counts)."""
     with mp.get_context("spawn").Pool(workers) as pool:
         results = pool.map(_presence, range(scenes), chunksize=4)
-    table = np.stack([r[0] for r in results])
     rooms: dict[str, int] = {}
-    for _, room in results:
+    for *_, room in results:
         rooms[room] = rooms.get(room, 0) + 1
-    return table.mean(0), rooms
+    return np.stack([r[0] for r in results]).mean(0), np.stack([r[1] for r in results]).mean(0), rooms
 
 
 def depth_frames_synthetic(n_scenes: int) -> list[np.ndarray]:
@@ -176,12 +179,19 @@ def part_motion(args, lines: list[str]) -> None:
 def part_freq(args, lines: list[str]) -> None:
     print(f"== class frequency over {args.freq_scenes} scenes", flush=True)
     t0 = time.perf_counter()
-    freq, rooms = class_frequency(args.freq_scenes, args.workers)
+    seen, held, rooms = class_frequency(args.freq_scenes, args.workers)
     print(f"({time.perf_counter() - t0:.0f} s) rooms: {rooms}", flush=True)
-    lines += [f"## Class frequency over {args.freq_scenes} training scenes (seeds 0..{args.freq_scenes - 1})", "", "Share of scenes in which the class covers >= 20 pixels in at least one of frames 0, 10, ..., 90 (320x240).", "", "| class | scenes |", "| --- | --- |"]
-    for name, f in zip(SCANNET20_CLASSES, freq):
-        print(f"{name:16s} {100 * f:5.1f} %")
-        lines.append(f"| {name} | {100 * f:.1f} % |")
+    lines += [
+        f"## Class frequency over {args.freq_scenes} training scenes (seeds 0..{args.freq_scenes - 1}, room=random)",
+        "",
+        "*in the scene*: share of scenes whose mesh holds the class. *on screen*: share of scenes in which the class covers >= 20 pixels in at least one of frames 0, 5, ..., 95 of the 100-frame path (320x240).",
+        "",
+        "| class | in the scene | on screen |",
+        "| --- | --- | --- |",
+    ]
+    for name, a, b in zip(SCANNET20_CLASSES, held, seen):
+        print(f"{name:16s} in scene {100 * a:5.1f} %   on screen {100 * b:5.1f} %")
+        lines.append(f"| {name} | {100 * a:.1f} % | {100 * b:.1f} % |")
     lines += ["", "Room types drawn: " + ", ".join(f"{k} {v}" for k, v in sorted(rooms.items())), ""]
 
 

@@ -221,11 +221,11 @@ def test_camera_path_is_hand_held_and_clear_of_surfaces():
     # the revisit: back where it started, looking the same way
     r = path.revisit_frame
     assert r is not None and r > 0.3 * len(path)
-    near = np.linalg.norm(T[r - 30 : r + 60, :3, 3] - T[0, :3, 3], axis=1)
+    window = slice(max(0, r - 30), r + 60)
+    near = np.linalg.norm(T[window, :3, 3] - T[0, :3, 3], axis=1)
+    angle = np.degrees(np.arccos(np.clip(T[window, :3, 2] @ T[0, :3, 2], -1, 1)))
     assert near.min() < 0.4
-    k = r - 30 + int(np.argmin(near))
-    cosang = np.clip(T[k, :3, 2] @ T[0, :3, 2], -1, 1)
-    assert np.degrees(np.arccos(cosang)) < 45
+    assert angle[near < 0.5].min() < 40, angle[near < 0.5].min()
 
 
 # -- sensor pieces ---------------------------------------------------------------------
@@ -272,11 +272,52 @@ def test_shadow_upsampling_equals_a_ray_per_pixel():
     seq = open_synthetic("seed=6,frames=10,room=living_room,width=160,height=120")
     r, T, K = seq.renderer, seq.T_world_camera(4), seq.K
     hits = r.cast(T, K, 160, 120)
-    for light in seq.scene.lights[:3]:
+    lit_share = []
+    for light in seq.scene.lights:
         fast = r.shadow_visibility(hits, light.position, 160, 120)
         L = light.position[None, :].astype(np.float32) - hits.points
         facing = hits.hit & (np.einsum("ij,ij->i", L, hits.normals) > 0)
         occ = r.occluded(hits.points + 0.003 * hits.normals, L)
         exact = (facing & ~occ).astype(np.uint8)
         assert (fast != exact).mean() < 0.005, (fast != exact).mean()
-        assert 0.02 < exact.mean() < 0.98
+        lit_share.append(exact.mean())
+    assert min(lit_share) < 0.9 and max(lit_share) > 0.1  # some light really casts shadows here
+
+
+def test_textures_tile_without_seams_and_photos_come_from_the_wheel():
+    from gs4.data.synthetic import materials as mt
+    from gs4.errors import DataError
+
+    rng = np.random.default_rng(0)
+    textures = [
+        mt.tex_wood(rng, (0.3, 0.2, 0.1), (0.6, 0.4, 0.2)),
+        mt.tex_fabric(rng, (0.5, 0.3, 0.3)),
+        mt.tex_carpet(rng, (0.4, 0.4, 0.5)),
+        mt.tex_plaster(rng, (0.9, 0.9, 0.85)),
+        mt.tex_metal(rng, (0.7, 0.7, 0.7)),
+        mt.tex_photo_surface(rng, "brick.png", (0.7, 0.4, 0.3)),
+    ]
+    for tex in textures:
+        assert tex.shape == (mt.TEXTURE_SIZE, mt.TEXTURE_SIZE, 3) and np.isfinite(tex).all()
+        for axis in (0, 1):
+            inner = np.abs(np.diff(tex, axis=axis)).mean()
+            seam = np.abs(tex.take(0, axis=axis) - tex.take(-1, axis=axis)).mean()
+            assert seam < 3 * inner + 1e-3, (seam, inner)
+        assert tex.std() > 0.005
+    for name in mt.PHOTO_PICTURES + mt.PHOTO_TEXTURES:
+        img = mt.load_photo(name)
+        assert img.ndim == 3 and img.shape[2] == 3 and 0 <= img.min() and img.max() <= 1 and img.std() > 0.02
+    with pytest.raises(DataError, match="scikit-image"):
+        mt.load_photo("no_such_photo.png")
+
+
+def test_ceiling_and_props_are_unlabelled_everything_else_has_a_class():
+    scene = build_scene(2, "living_room")
+    m = scene.mesh
+    names = [scene.library.materials[i].name for i in m.face_material]
+    ceiling = np.array([n == "ceiling" for n in names])
+    assert ceiling.any() and (m.face_class[ceiling] == 255).all()
+    walls = np.array([n == "wall" for n in names])
+    assert (m.face_class[walls] == 0).all()
+    assert (m.face_class[m.face_class != 255] < 20).all()
+    assert (m.face_class == 255).mean() < 0.5

@@ -257,6 +257,7 @@ class _Builder:
         self.pal, self.shell = pal, shell
         self.lights: list[Light] = []
         self.interest: list[np.ndarray] = []
+        self.interest_w: list[float] = []
         self.essential = True  # the room's defining furniture is placed without the free-space check
 
     def keeps_space(self, fp: Footprint, share: float = 0.12) -> bool:
@@ -266,12 +267,17 @@ class _Builder:
         free = _free_cells(self.X, self.Y, self.lay.placed + [fp], CAMERA_CLEARANCE)
         return free.mean() >= share
 
+    def look(self, point: np.ndarray, weight: float | None = None) -> None:
+        """A point the camera may look at; the room's defining furniture draws the eye most."""
+        self.interest.append(point)
+        self.interest_w.append((3.0 if self.essential else 1.0) if weight is None else weight)
+
     # an object: reserve its footprint, draw it, remember where it is
     def put(self, fp: Footprint, fn, *args, z_base: float = 0.0, **kw) -> ob.Placer:
         self.lay.add(fp)
         pl = ob.Placer(self.mb, fp.cx, fp.cy, fp.yaw, z_base)
         fn(pl, self.rng, self.pal, *args, **kw)
-        self.interest.append(np.array([fp.cx, fp.cy, (fp.z0 + fp.z1) / 2]))
+        self.look(np.array([fp.cx, fp.cy, (fp.z0 + fp.z1) / 2]))
         return pl
 
     def shell_mesh(self) -> None:
@@ -302,7 +308,7 @@ class _Builder:
             panel = self.lay.at_wall(k, s, w, 0.04, 0.0, h, gap=0.0)
             pl = ob.Placer(self.mb, panel.cx, panel.cy, panel.yaw)
             ob.door(pl, self.rng, self.pal, w, 0.04, h)
-            self.interest.append(np.array([panel.cx, panel.cy, 1.0]))
+            self.look(np.array([panel.cx, panel.cy, 1.0]))
 
     def add_windows(self, n: int, sill=(0.75, 1.0), curtain_p: float = 0.0, walls=None) -> None:
         for _ in range(n):
@@ -319,7 +325,7 @@ class _Builder:
             wfp = self.lay.at_wall(k, s, w, 0.06, sz, sz + h, gap=0.0)
             pl = ob.Placer(self.mb, wfp.cx, wfp.cy, wfp.yaw, sz)
             ob.window(pl, self.rng, self.pal, w, 0.06, h)
-            self.interest.append(np.array([wfp.cx, wfp.cy, sz + h / 2]))
+            self.look(np.array([wfp.cx, wfp.cy, sz + h / 2]))
             start, tangent, normal, _ = wall_frame(k, self.X, self.Y)
             centre = start + tangent * s + normal * 0.5
             power = self.rng.uniform(1.0, 3.5) * w * h
@@ -557,7 +563,7 @@ class _Builder:
             pb = ob.Placer(self.mb, bs.cx, bs.cy, bs.yaw, h)
             if self.rng.random() < 0.6:
                 pb.quad((-length / 2, -0.0015, 1.42 - h), (length, 0, 0), (0, 0, -(1.42 - h)), ob.WALL, self.shell["backsplash"])
-            self.interest.append(np.array([fp.cx, fp.cy, h]))
+            self.look(np.array([fp.cx, fp.cy, h]))
             sink_done = sink_done or sink_at is not None
             if want_fridge:
                 ffp = self.lay.at_wall(k, start + length + 0.02 + fw / 2, fw, fd, 0.0, fh)
@@ -571,15 +577,16 @@ class _Builder:
                 self.put(got[0], ob.refrigerator, fw, fd, fh)
 
     def bathroom(self) -> None:
-        if self.rng.random() < 0.85:
+        if self.rng.random() < 0.95:
             w, d, h = self.rng.uniform(1.4, 1.75), self.rng.uniform(0.7, 0.8), self.rng.uniform(0.5, 0.6)
             got = self.lay.try_wall(w, d, 0.0, 2.0, corner=True, tries=60)
             if got:
                 fp, _, _ = got
                 fp.z1 = 2.05
                 pl = self.put(fp, ob.bathtub, w, d, h)
-                if self.rng.random() < 0.88:
+                if self.rng.random() < 0.95:
                     ob.shower_curtain(pl, self.rng, self.pal, w, d, h, room_h=self.H)
+                    self.interest_w[-1] = 4.0  # bathtub and shower curtain: the rarest classes
         tw, td, th = self.rng.uniform(0.36, 0.42), self.rng.uniform(0.62, 0.72), self.rng.uniform(0.72, 0.82)
         got = self.lay.try_wall(tw + 0.35, td + 0.2, 0.0, th, tries=80) or self.lay.try_wall(tw, td, 0.0, th, tries=80)
         if got:
@@ -608,7 +615,7 @@ class _Builder:
             cols = max(1, int((L - 0.6) // col_pitch))
             width_total = cols * col_pitch
         yaw = float(np.arctan2(-normal[0], normal[1]))
-        td = self.desk_set(walls=[front])
+        self.desk_set(walls=[front])
         for i in range(rows):
             off = 1.6 + i * pitch
             if off + pitch > depth_total - 0.4:
@@ -624,8 +631,6 @@ class _Builder:
                 cfp = Footprint(float(cp[0]), float(cp[1]), cw / 2, cd / 2, yaw + np.pi + self.rng.normal(0, 0.15), 0.0, ch)
                 if self.lay.fits(cfp, 0.0):
                     self.put(cfp, ob.chair, cw, cd, ch)
-        del td
-        wb = ob.Placer(self.mb, 0, 0, 0)
         p = start + tangent * (L / 2) + normal * 0.01
         wb_fp = Footprint(float(p[0]), float(p[1]), 1.0, 0.02, yaw, 0.9, 2.1, solid=False)
         if self.lay.fits(wb_fp, 0.0):
@@ -764,12 +769,12 @@ def build_scene(seed: int, room: str) -> Scene:
     _furnish(b)
     b.ceiling_lights()
     free = _free_cells(X, Y, b.lay.placed, CAMERA_CLEARANCE)
-    ambient = rng.uniform(0.04, 0.1) * np.array([1.0, 1.0, 1.02])
-    n_objects = len(b.interest)
+    centre = np.array([X / 2, Y / 2, 1.0])
+    direct = sum(float(light.color.mean()) / float(np.sum((light.position - centre) ** 2)) for light in b.lights)
+    ambient = rng.uniform(0.1, 0.25) * direct * np.array([1.0, 1.0, 1.02])  # stands in for light bounced off the room
     for k in range(4):
         start, tangent, normal, L = wall_frame(k, X, Y)
         for s in (0.25, 0.5, 0.75):
             p = start + tangent * L * s
-            b.interest.append(np.array([p[0], p[1], rng.uniform(0.6, 1.4)]))
-    weight = np.concatenate([np.ones(n_objects), np.full(len(b.interest) - n_objects, 0.35)])
-    return Scene(seed, room, (X, Y, H), b.mb.finish(), lib, b.lights, ambient, free, np.stack(b.interest), weight, b.lay.placed)
+            b.look(np.array([p[0], p[1], rng.uniform(0.6, 1.4)]), 0.35)
+    return Scene(seed, room, (X, Y, H), b.mb.finish(), lib, b.lights, ambient, free, np.stack(b.interest), np.array(b.interest_w), b.lay.placed)

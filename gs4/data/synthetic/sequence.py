@@ -13,7 +13,7 @@ from gs4.data.synthetic.raycast import Hits, Renderer
 from gs4.data.synthetic.scene import Scene, build_scene
 from gs4.data.synthetic.sensor import KINECT_BASELINE, CameraModel, DepthModel, finish_rgb, kinect_depth
 from gs4.data.synthetic.spec import SyntheticSpec, parse_spec
-from gs4.data.synthetic.trajectory import CameraPath, _smooth_noise, make_path
+from gs4.data.synthetic.trajectory import CameraPath, make_path, smooth_noise
 
 
 @lru_cache(maxsize=4)
@@ -60,7 +60,7 @@ class SyntheticSequence(Sequence):
         rng = np.random.default_rng([spec.seed, 0x5E45])
         self.camera_model = CameraModel.draw(rng)
         self.depth_model = DepthModel.draw(rng)
-        self._drift = _smooth_noise(rng, spec.frames, 45.0)
+        self._drift = smooth_noise(rng, spec.frames, 45.0)
         self._path: CameraPath | None = None
 
     def __getstate__(self) -> dict:

@@ -47,12 +47,12 @@ ROOM_TYPES: tuple[str, ...] = ("living_room", "bedroom", "office", "classroom", 
 #: Probability of each room type when ``room=random`` (bathrooms and kitchens are the
 #: only homes of toilet / bathtub / shower curtain / refrigerator, so they get weight).
 ROOM_WEIGHTS: dict[str, float] = {
-    "living_room": 0.16,
-    "bedroom": 0.15,
-    "office": 0.12,
-    "classroom": 0.08,
-    "kitchen": 0.17,
-    "bathroom": 0.20,
+    "living_room": 0.14,
+    "bedroom": 0.13,
+    "office": 0.10,
+    "classroom": 0.07,
+    "kitchen": 0.18,
+    "bathroom": 0.26,
     "studio": 0.12,
 }
 

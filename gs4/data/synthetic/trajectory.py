@@ -35,7 +35,7 @@ def look_rotation(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.nd
     return np.stack([r2, d2, f], -1)
 
 
-def _smooth_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
+def smooth_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
     """[n] smooth noise with unit std (over long runs), correlation length sigma frames."""
     pad = int(10 * sigma) + 1
     x = ndimage.gaussian_filter1d(rng.standard_normal(n + 2 * pad), sigma, mode="wrap")
@@ -82,7 +82,8 @@ class CameraPath:
         return T
 
 
-def _route(free: np.ndarray, cost: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> np.ndarray:
+def _route(cost: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> np.ndarray:
+    """Grid cells [K, 2] of the cheapest path from cell a to cell b (inf cost = blocked)."""
     mcp = MCP_Geometric(cost)
     mcp.find_costs([a], [b])
     return np.array(mcp.traceback(b), dtype=np.float64)
@@ -122,7 +123,12 @@ def make_path(scene: Scene, frames: int, *, fps: float = 30.0, speed: float = 1.
         cum, _ = MCP_Geometric(uniform).find_costs([src])
         return cum * GRID_RES
 
-    start = tuple(cells[int(rng.integers(len(cells)))])
+    # start 1-3 m from one of the room's defining objects, looking at it
+    w0 = scene.interest_weight**2
+    first = int(rng.choice(len(w0), p=w0 / w0.sum()))
+    d0 = np.linalg.norm(cell_xy(cells) - scene.interest[first, :2], axis=1)
+    good = np.flatnonzero((d0 > 1.0) & (d0 < 3.0))
+    start = tuple(cells[int(good[rng.integers(len(good))]) if len(good) else int(np.argmax(d0))])
     back = geodesic(start)
     target_revisit = 0.8 * frames * per_frame
     want_revisit = frames >= 90
@@ -158,7 +164,7 @@ def make_path(scene: Scene, frames: int, *, fps: float = 30.0, speed: float = 1.
                 going_back = True
         hops = ([tuple(cand[k])] if k >= 0 else []) + ([start] if going_back else [])
         for nxt in hops:
-            xy = cell_xy(_route(free, cost, waypoints[-1], nxt))
+            xy = cell_xy(_route(cost, waypoints[-1], nxt))
             if len(xy) < 2:
                 continue
             length += float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
@@ -180,7 +186,7 @@ def make_path(scene: Scene, frames: int, *, fps: float = 30.0, speed: float = 1.
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(sm, axis=0), axis=1))])
 
     # speed profile: smooth 1-3 cm/frame, short bursts about twice as fast
-    v = per_frame * (1.0 + 0.45 * np.tanh(_smooth_noise(rng, frames, 40.0)))
+    v = per_frame * (1.0 + 0.45 * np.tanh(smooth_noise(rng, frames, 40.0)))
     n_bursts = int(rng.poisson(frames / 300.0))
     burst = np.zeros(frames)
     for _ in range(n_bursts):
@@ -199,31 +205,36 @@ def make_path(scene: Scene, frames: int, *, fps: float = 30.0, speed: float = 1.
             revisit_frame = int(np.clip(np.searchsorted(s, revisit_at), 0, frames - 1))
     s = np.minimum(s, arc[-1])
     xy = np.stack([np.interp(s, arc, sm[:, k]) for k in range(2)], 1)
-    z = np.clip(rng.uniform(1.25, 1.6) + 0.12 * _smooth_noise(rng, frames, 60.0), 1.1, 1.75)
+    z = np.clip(rng.uniform(1.25, 1.6) + 0.12 * smooth_noise(rng, frames, 60.0), 1.1, 1.75)
     positions = np.concatenate([xy, z[:, None]], 1)
 
     # gaze: a point of interest every 2-5 s, rate-limited turns, hand sway
     interest = scene.interest
+    near = min(1.3, 0.25 * min(scene.size[0], scene.size[1]))  # closest a gaze target may be
     gaze_target = np.empty((frames, 3))
     i = 0
     first_target = None
+    looked = np.zeros(len(interest), dtype=bool)
     while i < frames:
-        dur = int(rng.uniform(1.5, 4.0) * fps)
+        dur = int(rng.uniform(1.2, 3.0) * fps)
         p = positions[i]
         heading = positions[min(i + 15, frames - 1)] - p
         d = interest - p
         dist_xy = np.linalg.norm(d[:, :2], axis=1)
         ahead = (d[:, :2] @ heading[:2]) / np.maximum(dist_xy * max(np.linalg.norm(heading[:2]), 1e-6), 1e-6)
-        score = (dist_xy > 1.3) * (dist_xy < 6.0) * (1.2 + ahead) * scene.interest_weight * (0.5 + dist_xy / 3.0) + 1e-3
-        k = int(rng.choice(len(interest), p=score / score.sum()))
+        score = (dist_xy > near) * (dist_xy < 6.0) * (1.2 + ahead) * scene.interest_weight * (0.5 + dist_xy / 3.0) + 1e-3
+        score = score * np.where(looked, 0.25, 1.0)  # prefer what it has not looked at yet
+        k = int(rng.choice(len(interest), p=score / score.sum())) if i > 0 else first
+        looked[k] = True
         if first_target is None:
             first_target = interest[k]
         gaze_target[i : i + dur] = interest[k]
         i += dur
     if revisit_frame is not None:
-        lo, hi = max(0, revisit_frame - int(1.5 * fps)), min(frames, revisit_frame + int(2.5 * fps))
+        lo = max(0, revisit_frame - int(min(3.0 * fps, 0.15 * frames)))
+        hi = min(frames, revisit_frame + int(min(2.5 * fps, 0.1 * frames)))
         gaze_target[lo:hi] = first_target
-    rate = np.deg2rad(1.6) * 30.0 / fps * (1.0 + burst)
+    rate = np.deg2rad(2.0) * 30.0 / fps * (1.0 + burst)
     yaw = np.empty(frames)
     pitch = np.empty(frames)
     dvec = gaze_target - positions
@@ -235,7 +246,7 @@ def make_path(scene: Scene, frames: int, *, fps: float = 30.0, speed: float = 1.
         yaw[f] = yaw[f - 1] + np.clip(0.1 * dy, -rate[f], rate[f])
         dp = want_pitch[f] - pitch[f - 1]
         pitch[f] = pitch[f - 1] + np.clip(0.08 * dp, -0.6 * rate[f], 0.6 * rate[f])
-    yaw += np.deg2rad(6.0) * _smooth_noise(rng, frames, 12.0)
-    pitch += np.deg2rad(3.5) * _smooth_noise(rng, frames, 12.0)
-    roll = np.deg2rad(2.0) * _smooth_noise(rng, frames, 30.0)
+    yaw += np.deg2rad(6.0) * smooth_noise(rng, frames, 12.0)
+    pitch += np.deg2rad(3.5) * smooth_noise(rng, frames, 12.0)
+    roll = np.deg2rad(2.0) * smooth_noise(rng, frames, 30.0)
     return CameraPath(positions, yaw, pitch, roll, revisit_frame)
