@@ -150,7 +150,8 @@ class RasterizeCPU(torch.autograd.Function):
         v_means = np.empty((n_gauss, 3), np.float64)
         v_quats = np.empty((n_gauss, 4), np.float64)
         v_scales = np.empty((n_gauss, 3), np.float64)
-        v_view = np.zeros((n_threads, n_views, 3, 4), np.float64)
+        # one slice per possible numba thread id (a handful of floats each)
+        v_view = np.zeros((numba.config.NUMBA_NUM_THREADS, n_views, 3, 4), np.float64)
         _project_kernels.project_backward(
             m, q, s, vm, K, width, height, EPS2D, frame.valid,
             np.ascontiguousarray(gg[:, 0:2]), np.ascontiguousarray(gg[:, 2:5]), np.ascontiguousarray(gg[:, 5]),
