@@ -68,8 +68,12 @@ class TrackerConfig:
     method: Literal["point_to_plane", "hybrid"] = "hybrid"
     #: Iterations per pyramid level, coarse to fine, for frame-to-keyframe tracking.
     iterations: tuple[int, ...] = (10, 5, 3)
-    #: Iterations per level for keyframe-to-keyframe edges and loop-closure checks.
+    #: Iterations per level (coarse to fine) for registrations to earlier keyframes
+    #: (nearby and loop-closure candidates, whose initial guess carries the drift).
     keyframe_iterations: tuple[int, ...] = (20, 10, 5)
+    #: Re-register a new keyframe to the previous one from the tracking estimate with these
+    #: iterations per level (0 skips a level); empty keeps the tracking estimate.
+    edge_refine_iterations: tuple[int, ...] = ()
     #: Depth beyond this (metres) is ignored by the odometry.
     depth_max: float = 4.0
     #: Correspondences farther apart than this (metres) are outliers.
@@ -106,9 +110,14 @@ class TrackerConfig:
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
     edge_min_overlap: float = 0.3
-    #: A candidate edge may differ from the current estimate by at most this much.
-    loop_max_correction_m: float = 0.3
-    loop_max_correction_deg: float = 15.0
+    #: A candidate edge may differ from the current estimate by at most the drift the
+    #: tracker can have gathered between the two keyframes: this floor plus the per-metre
+    #: rate times the path length between them (odometry drifts ~1-2 % of the distance
+    #: travelled; a registration that moves the estimate farther converged wrongly).
+    loop_max_correction_m: float = 0.03
+    loop_max_correction_deg: float = 1.0
+    loop_correction_per_m: float = 0.03
+    loop_correction_deg_per_m: float = 1.0
     #: Global pose-graph optimisation after every new keyframe once there are more than
     #: this many keyframes (and after every accepted loop closure regardless).
     pose_graph_min_keyframes: int = 25
@@ -196,6 +205,8 @@ def _validate_config(config: TrackerConfig) -> None:
         "loop_max_angle_deg",
         "loop_max_correction_m",
         "loop_max_correction_deg",
+        "loop_correction_per_m",
+        "loop_correction_deg_per_m",
         "pose_graph_max_iterations",
         "pose_graph_max_correction_m",
         "num_threads",
@@ -212,6 +223,9 @@ def _validate_config(config: TrackerConfig) -> None:
         v = tuple(getattr(config, name))
         if not v or any((not isinstance(k, int)) or k <= 0 for k in v):
             raise ConfigError(f"tracker.{name}: must be a non-empty list of positive integers (coarse to fine), got {list(v)!r}")
+    v = tuple(config.edge_refine_iterations)
+    if any((not isinstance(k, int)) or k < 0 for k in v):
+        raise ConfigError(f"tracker.edge_refine_iterations: must be a list of integers >= 0 (coarse to fine; empty = keep the tracking estimate), got {list(v)!r}")
     for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "pose_graph_min_keyframes"):
         v = getattr(config, name)
         if v < 0:
@@ -317,6 +331,8 @@ class _Keyframe:
     depth: Any  # o3d.t.geometry.Image, the same depth
     #: Inlier fraction of the first frame registered to this keyframe (the noise level).
     reference_fitness: float | None = None
+    #: Length of the keyframe chain from the first keyframe to this one (metres).
+    path_length: float = 0.0
 
 
 @dataclass
@@ -362,6 +378,7 @@ class Open3DTracker(Tracker):
         self._params = o3od.OdometryLossParams(config.depth_outlier_trunc, config.depth_huber_delta, config.intensity_huber_delta)
         self._criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.iterations]
         self._kf_criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.keyframe_iterations]
+        self._refine_criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.edge_refine_iterations]
         self.reset()
 
     def reset(self) -> None:
@@ -600,16 +617,17 @@ class Open3DTracker(Tracker):
         prev = self._keyframes[prev_pos]
         T_prev_new = rec.T_keyframe_camera
         messages: list[str] = []
-        # Odometry edge, re-registered with more iterations.
-        reg = self._register(image, prev.image, T_prev_new, self._kf_criteria)
-        if reg.ok:
+        # Odometry edge: the tracking estimate, optionally re-registered from it.
+        reg = self._register(image, prev.image, T_prev_new, self._refine_criteria) if self._refine_criteria else None
+        if reg is not None and reg.ok:
             ddt, ddr = pose_change(T_prev_new, reg.T_target_source)
             if ddt < cfg.loop_max_correction_m and ddr < cfg.loop_max_correction_deg:
                 T_prev_new = reg.T_target_source
         info = self._information(depth_img, prev.depth, T_prev_new)
         new_pos = len(self._keyframes)
         T_world_new = prev.T_world_camera @ T_prev_new
-        self._keyframes.append(_Keyframe(i, T_world_new, image, depth_img))
+        path = prev.path_length + float(np.linalg.norm(T_prev_new[:3, 3]))
+        self._keyframes.append(_Keyframe(i, T_world_new, image, depth_img, path_length=path))
         self._records[i] = _Record(new_pos, np.eye(4), True)
         self._edges.append(_Edge(new_pos, prev_pos, T_prev_new, info, False))
         timings["keyframe"] = timings.get("keyframe", 0.0) + time.perf_counter() - t0
@@ -623,7 +641,10 @@ class Open3DTracker(Tracker):
             if not reg.ok:
                 continue
             ddt, ddr = pose_change(T_init, reg.T_target_source)
-            if ddt > cfg.loop_max_correction_m or ddr > cfg.loop_max_correction_deg:
+            travelled = path - cand.path_length
+            if ddt > cfg.loop_max_correction_m + cfg.loop_correction_per_m * travelled:
+                continue
+            if ddr > cfg.loop_max_correction_deg + cfg.loop_correction_deg_per_m * travelled:
                 continue
             cinfo = self._information(depth_img, cand.depth, reg.T_target_source)
             if self._overlap(cinfo) < cfg.edge_min_overlap:
