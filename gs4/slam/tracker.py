@@ -6,11 +6,12 @@ The SLAM system calls :meth:`Tracker.track` once per frame, in order. Two tracke
   or hybrid, multi-scale) of every frame against the current keyframe, initialised with a
   constant-velocity guess. A frame becomes a keyframe when it moved far enough from the
   keyframe (translation / rotation thresholds, a maximum frame gap) or its overlap with it
-  dropped. Each new keyframe is re-registered to the previous one with more iterations
-  (the odometry edge), and to nearby earlier keyframes (by camera distance and viewing
-  angle): a candidate edge is kept when the registration finds enough correspondences
-  (``info[5, 5] / (W * H)`` of Open3D's information matrix, the fraction of pixels with a
-  correspondence) and stays near the current estimate. An accepted edge to a keyframe at
+  dropped. Each new keyframe gets an odometry edge to the previous one (its tracking
+  estimate, optionally re-registered) and is registered to nearby earlier keyframes (by
+  camera distance and viewing angle): a candidate edge is kept when the registration
+  finds enough correspondences (``info[5, 5] / (W * H)`` of Open3D's information matrix,
+  the fraction of pixels with a correspondence) and moves the current estimate by no more
+  than the drift plausible over the path between the two keyframes. An accepted edge to a keyframe at
   least ``loop_min_keyframe_gap`` keyframes back is a loop closure. The pose graph over
   keyframes (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``) is solved
   after every accepted loop closure and, once there are more than
