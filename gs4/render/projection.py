@@ -1,8 +1,9 @@
 """EWA projection of 3D Gaussians to image-space ellipses (gsplat's pinhole model).
 
-Plain differentiable PyTorch: gradients to means, quats, scales and viewmats come from
-autograd through these few element-wise operations, while the rasteriser's own backward
-supplies the gradients of the projected means, conics and depths.
+Plain differentiable PyTorch, the readable statement of the maths that the numba
+projection in ``_project_kernels`` (forward and hand-written backward, used by the CPU
+backend) is tested against; usable on any device where autograd of the projection alone
+is wanted.
 """
 
 from __future__ import annotations
