@@ -25,7 +25,7 @@ def test_gradients_match_cpu(random_scene):
     scene, w, h = random_scene(200, 1, width=48, height=32, max_opacity=0.3)
     grads = []
     for device in ("cpu", "cuda"):
-        leaves = [t.to(device).requires_grad_(True) for t in scene[:6]]
+        leaves = [t.detach().clone().to(device).requires_grad_(True) for t in scene[:6]]
         out = rasterize(*leaves, scene[6].to(device), w, h)
         loss = out[0].square().sum() + out[1].sum() + 0.1 * out[2].sum()
         grads.append([g.cpu() for g in torch.autograd.grad(loss, leaves)])
