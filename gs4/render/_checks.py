@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from gs4.errors import RenderInputError
@@ -67,17 +69,21 @@ def check_inputs(
             raise RenderInputError(f"rasterize: {name} has dtype {t.dtype}, expected {dtype} (the dtype of means)")
         if t.device != device:
             raise RenderInputError(f"rasterize: {name} is on {t.device}, expected {device} (the device of means)")
+    ranges = {}
     for name, t in named.items():
-        if t.numel() and not bool(torch.isfinite(t).all()):
+        if not t.numel():
+            continue
+        # min and max propagate NaN and show +-inf: one cheap pass instead of isfinite().all()
+        lo, hi = (float(x) for x in torch.aminmax(t.detach()))
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             bad = int((~torch.isfinite(t)).sum())
             raise RenderInputError(f"rasterize: {name} {_shape(t)} holds {bad} non-finite values")
-    if n and (bool((opacities < 0).any()) or bool((opacities > 1).any())):
-        raise RenderInputError(
-            f"rasterize: opacities must lie in [0, 1], got min {float(opacities.min()):.4g} "
-            f"max {float(opacities.max()):.4g}"
-        )
-    if n and bool((scales < 0).any()):
-        raise RenderInputError(f"rasterize: scales must be >= 0 (activated), got min {float(scales.min()):.4g}")
+        ranges[name] = (lo, hi)
+    if n and (ranges["opacities"][0] < 0 or ranges["opacities"][1] > 1):
+        lo, hi = ranges["opacities"]
+        raise RenderInputError(f"rasterize: opacities must lie in [0, 1], got min {lo:.4g} max {hi:.4g}")
+    if n and ranges["scales"][0] < 0:
+        raise RenderInputError(f"rasterize: scales must be >= 0 (activated), got min {ranges['scales'][0]:.4g}")
     for name, value in (("width", width), ("height", height)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise RenderInputError(f"rasterize: {name} must be a positive int, got {value!r}")
