@@ -36,20 +36,25 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 
 
-def speed(width: int, height: int, frames: int, seeds: list[int]) -> tuple[float, float]:
-    """(frames/s rendering only, seconds per scene build) in this process, one ray-casting thread."""
-    total, n, build = 0.0, 0, 0.0
+def speed(width: int, height: int, frames: int, seeds: list[int]) -> tuple[float, float, float]:
+    """(frames/s wall clock, frames per CPU second, seconds per scene build) in this process, one ray-casting thread.
+
+    The CPU-time rate is what one otherwise idle core gives; on a shared box the wall-clock
+    rate is lower by the share of the core this process got.
+    """
+    wall, cpu, n, build = 0.0, 0.0, 0, 0.0
     for seed in seeds:
         seq = open_synthetic(f"seed={seed},frames={frames},width={width},height={height},threads=1")
         t0 = time.perf_counter()
         seq[0]
         build += time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(1, frames):
             seq[i]
-        total += time.perf_counter() - t0
+        wall += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         n += frames - 1
-    return n / total, build / len(seeds)
+    return n / wall, n / cpu, build / len(seeds)
 
 
 def _presence(seed: int) -> tuple[np.ndarray, np.ndarray, str]:
@@ -148,22 +153,43 @@ def motion_stats(seeds: list[int]) -> dict:
 
 def part_speed(args, lines: list[str]) -> None:
     print("== generation speed (noise + shadows on, one process, one ray-casting thread)", flush=True)
-    lines += ["## Generation speed (noise and shadows on)", "", f"Load average before this part: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared box: the figures are lower bounds of what a quiet machine gives).", "", "| resolution | frames/s, 1 process, 1 thread | scene build s |", "| --- | --- | --- |"]
+    lines += [
+        "## Generation speed (noise and shadows on)",
+        "",
+        f"Load average before this part: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared box: wall-clock figures are lower bounds of what a quiet machine gives; frames per CPU second is what one free core gives).",
+        "",
+        "| resolution | frames/s wall, 1 process, 1 thread | frames per CPU second | scene build s (wall) |",
+        "| --- | --- | --- | --- |",
+    ]
     for w, h in ((320, 240), (640, 480)):
-        fps, build = speed(w, h, 30, list(range(900, 900 + args.speed_scenes)))
-        print(f"{w}x{h}: {fps:.1f} frames/s per process, scene build {build:.2f} s", flush=True)
-        lines.append(f"| {w}x{h} | {fps:.1f} | {build:.2f} |")
+        fps, cpu_fps, build = speed(w, h, 30, list(range(900, 900 + args.speed_scenes)))
+        print(f"{w}x{h}: {fps:.1f} frames/s wall, {cpu_fps:.1f} frames per CPU second, scene build {build:.2f} s", flush=True)
+        lines.append(f"| {w}x{h} | {fps:.1f} | {cpu_fps:.1f} | {build:.2f} |")
+    import resource
+
+    def child_cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
     tmp = Path(tempfile.mkdtemp(prefix="gs4synth_"))
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), child_cpu()
         write_dataset(tmp, scenes=args.write_scenes, frames=100, width=320, height=240, workers=args.workers, first_seed=700)
-        secs = time.perf_counter() - t0
+        secs, cpu = time.perf_counter() - t0, child_cpu() - c0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    rate = args.write_scenes * 100 / secs
+    frames = args.write_scenes * 100
+    rate = frames / secs
     est = 200 * 100 / rate / 60
-    print(f"write_dataset {args.write_scenes} x 100 frames 320x240 on {args.workers} workers: {secs:.1f} s = {rate:.1f} frames/s -> 200 x 100 in {est:.1f} min", flush=True)
-    lines += ["", f"`write_dataset` end to end (PNG files, {args.workers} worker processes): {args.write_scenes} scenes x 100 frames at 320x240 in {secs:.1f} s = **{rate:.1f} frames/s**, so 200 scenes x 100 frames take about **{est:.0f} min** (target < 30).", ""]
+    est_free = 200 * 100 * (cpu / frames) / args.workers / 60
+    print(f"write_dataset {args.write_scenes} x 100 frames 320x240 on {args.workers} workers: {secs:.1f} s wall = {rate:.1f} frames/s, {cpu / frames * 1000:.0f} CPU ms per frame -> 200 x 100 in {est:.1f} min here, {est_free:.1f} min on {args.workers} free cores", flush=True)
+    lines += [
+        "",
+        f"`write_dataset` end to end (PNG files, {args.workers} worker processes): {args.write_scenes} scenes x 100 frames at 320x240 in {secs:.1f} s wall = **{rate:.1f} frames/s** here, "
+        f"{cpu / frames * 1000:.0f} ms of CPU per frame (scene builds included). 200 scenes x 100 frames: about **{est:.0f} min** at this run's wall-clock rate, "
+        f"**{est_free:.0f} min** on {args.workers} free cores (target < 30).",
+        "",
+    ]
 
 
 def part_motion(args, lines: list[str]) -> None:

@@ -150,7 +150,8 @@ def test_reprojection_consistency_clean_depth():
 
 def test_noisy_depth_is_kinect_like():
     clean = open_synthetic("seed=8,frames=10,room=living_room,noise=0")[5]
-    noisy = open_synthetic("seed=8,frames=10,room=living_room")[5]
+    noisy_seq = open_synthetic("seed=8,frames=10,room=living_room")
+    noisy = noisy_seq[5]
     np.testing.assert_array_equal(clean.labels, noisy.labels)
     np.testing.assert_array_equal(clean.T_world_camera, noisy.T_world_camera)
     missing = (noisy.depth == 0).mean()
@@ -161,8 +162,9 @@ def test_noisy_depth_is_kinect_like():
     assert np.median(np.abs(err)) < 0.02
     assert np.abs(err).max() > 0.001  # really perturbed
     assert not np.array_equal(clean.rgb, noisy.rgb)
-    assert noisy.depth.max() <= 7.0 + 1e-3  # range limit
-    assert noisy.depth[noisy.depth > 0].min() >= 0.4 - 1e-3
+    model = noisy_seq.depth_model
+    assert noisy.depth.max() <= model.z_max + 1e-3  # range limits
+    assert noisy.depth[noisy.depth > 0].min() >= model.z_min - 1e-3
 
 
 def test_held_out_and_training_seeds_give_different_rooms():

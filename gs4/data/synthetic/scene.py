@@ -308,7 +308,7 @@ class _Builder:
             panel = self.lay.at_wall(k, s, w, 0.04, 0.0, h, gap=0.0)
             pl = ob.Placer(self.mb, panel.cx, panel.cy, panel.yaw)
             ob.door(pl, self.rng, self.pal, w, 0.04, h)
-            self.look(np.array([panel.cx, panel.cy, 1.0]))
+            self.look(np.array([panel.cx, panel.cy, 1.0]), 0.7)
 
     def add_windows(self, n: int, sill=(0.75, 1.0), curtain_p: float = 0.0, walls=None) -> None:
         for _ in range(n):
@@ -325,7 +325,7 @@ class _Builder:
             wfp = self.lay.at_wall(k, s, w, 0.06, sz, sz + h, gap=0.0)
             pl = ob.Placer(self.mb, wfp.cx, wfp.cy, wfp.yaw, sz)
             ob.window(pl, self.rng, self.pal, w, 0.06, h)
-            self.look(np.array([wfp.cx, wfp.cy, sz + h / 2]))
+            self.look(np.array([wfp.cx, wfp.cy, sz + h / 2]), 1.0)
             start, tangent, normal, _ = wall_frame(k, self.X, self.Y)
             centre = start + tangent * s + normal * 0.5
             power = self.rng.uniform(1.0, 3.5) * w * h

@@ -74,13 +74,13 @@ class DepthModel:
     def draw(rng: np.random.Generator) -> "DepthModel":
         return DepthModel(
             z_min=float(rng.uniform(0.4, 0.5)),
-            z_max=float(rng.uniform(4.5, 7.0)),
+            z_max=float(rng.uniform(4.0, 6.0)),
             sigma_disp=float(rng.uniform(0.08, 0.2)),
             sigma_lateral=float(rng.uniform(0.3, 0.7)),
-            grazing_deg=float(rng.uniform(70.0, 80.0)),
-            edge_drop=float(rng.uniform(0.4, 0.8)),
+            grazing_deg=float(rng.uniform(62.0, 75.0)),
+            edge_drop=float(rng.uniform(0.6, 0.9)),
             dark_level=float(rng.uniform(0.01, 0.03)),
-            hole_rate=float(rng.uniform(0.0005, 0.003)),
+            hole_rate=float(rng.uniform(0.003, 0.012)),
         )
 
 
