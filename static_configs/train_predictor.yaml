@@ -1,6 +1,9 @@
 # Training of the Gaussian Prediction Model (gs4 train predictor --config static_configs/train_predictor.yaml).
 # Synthetic training seeds only (never the held-out seeds >= 1_000_000, never icl_livingroom1_micro).
 # Sized for a 2-core CPU: ~1 s per step at 160x120 on an idle box (batch 4, 3 views, stages 2/3/4).
+# The shipped checkpoints/predictor.pt: `gs4 train predictor --config static_configs/train_predictor.yaml
+#   --out runs/predictor_main --max-minutes 44` (resumed once at step 467 to switch augmentation on),
+# 1350 steps in ~75 min on a shared, heavily loaded box; log and curve in docs/training/.
 model:
   backbone:
     arch: efficientnet-lite0
@@ -28,8 +31,9 @@ data:
   height: 240
   spec_extra: noise=1
   min_scenes: 16          # start when 16 scenes are cached; pick up the rest as they are rendered
+                          # (the shipped run: 24 scenes until step ~600, all 48 from step ~900; log field 'scenes')
   rescan_every: 50
-  augment: true           # mirror + colour jitter (turned on at step 600 of the shipped run, see below)
+  augment: true           # mirror + colour jitter (the shipped run had it off for steps 1-467, on from 468)
   views: 3
   min_offset: 3
   max_offset: 15
