@@ -174,7 +174,11 @@ class GaussianMap:
         """Overwrite the rows ``index`` [M] with ``values`` (M Gaussians)."""
         assert index.ndim == 1 and len(values) == index.shape[0], (index.shape, len(values))
         for f in fields(Gaussians):
-            getattr(self._store, f.name)[index] = getattr(values, f.name).detach().to(self.device)
+            dst = getattr(self._store, f.name)
+            src = getattr(values, f.name).detach().to(self.device)
+            if src.untyped_storage().data_ptr() == dst.untyped_storage().data_ptr():
+                src = src.clone()  # a view of the storage itself (e.g. an unchanged field of view())
+            dst[index] = src
         self.version += 1
 
     def keep(self, mask: torch.Tensor) -> None:

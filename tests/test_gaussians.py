@@ -62,3 +62,15 @@ def test_gaussians_shape_checks():
         raise AssertionError("bad quats shape accepted")
     assert len(Gaussians.cat([g, g])) == 6
     assert torch.all(g.opacities > 0) and torch.all(g.scales > 0)
+
+
+def test_map_update_accepts_views_of_its_own_storage():
+    import dataclasses
+
+    m = GaussianMap(num_classes=4, feature_dim=5)
+    m.append(_make(6))
+    g = m.view()
+    idx = torch.arange(6)
+    new_means = g.means.clone() + 1.0
+    m.update(idx, dataclasses.replace(g, means=new_means))  # other fields are views of the storage
+    torch.testing.assert_close(m.view().means, new_means)
