@@ -186,3 +186,14 @@ def test_rows_of_frames_sorted_and_unsorted():
     assert sorted(rows.tolist()) == [0, 1, 3, 4, 5]
     shuffled = torch.tensor([3, 0, 7, 0, 3])
     assert sorted(SLAMSystem._rows_of_frames(shuffled, np.array([0, 7])).tolist()) == [1, 2, 3]
+
+
+def test_baseline_mapper_densifies_and_optimises():
+    system, seq = _system(mapper="baseline", **{"baseline.iterations": 2, "baseline.pixel_stride": 2})
+    r0 = system.step(seq[0])
+    assert r0.added > 0.5 * (W // 2) * (H // 2)  # about one Gaussian per (strided) pixel with depth
+    before = system.snapshot().means.copy()
+    r1 = system.step(seq[1])
+    assert r1.tracking_ok and r1.num_gaussians >= r0.num_gaussians
+    assert not np.allclose(system.snapshot().means[: len(before)], before)  # mapping iterations moved them
+    assert np.isfinite(system.render_view(seq[1].T_world_camera).rgb).all()
