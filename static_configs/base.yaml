@@ -4,7 +4,10 @@ device: cpu
 num_threads: 2
 stage: 2
 mapper: gs4
-refine: true
+# The Gaussian Refinement Network is off by default: with the shipped checkpoints it lowered
+# PSNR over prediction only on 60-frame sequences (validation scene synthetic seed 900010:
+# 27.26 -> 26.57 dB; benchmarks/mapping.py). Turn it on with --refine or refine: true.
+refine: false
 prune: true
 semantics: true
 optimise_on_keyframes: true

@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", choices=("open3d", "gt"), default=None)
     parser.add_argument("--mapper", choices=("gs4", "baseline"), default=None)
     parser.add_argument("--predictor", choices=("learned", "baseline"), default=None, help="learned model or the non-learned baseline")
+    parser.add_argument("--refine", action="store_true", help="use the Gaussian Refinement Network (off in base.yaml)")
     parser.add_argument("--no-refine", action="store_true", help="prediction only (no Gaussian Refinement Network)")
     parser.add_argument("--no-prune", action="store_true")
     parser.add_argument("--no-semantics", action="store_true")
@@ -62,6 +63,10 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
         "device": args.device, "num_threads": args.threads,
     }
     o.update({k: v for k, v in pairs.items() if v is not None})
+    if args.refine and args.no_refine:
+        raise GS4Error("--refine and --no-refine contradict each other")
+    if args.refine:
+        o["refine"] = True
     if args.no_refine:
         o["refine"] = False
     if args.no_prune:
