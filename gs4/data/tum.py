@@ -40,17 +40,22 @@ TUM_INTRINSICS = {
 }
 
 
-def read_tum_list(path: Path) -> list[tuple[float, str]]:
-    """Lines ``timestamp path`` (``#`` comments) -> [(t, path)]."""
-    out = []
+def _data_lines(path: Path):
+    """(line number, stripped line) of every non-empty, non-comment line of a TUM text file."""
     try:
         lines = path.read_text().splitlines()
     except OSError as exc:
         raise DataError(f"{path}: cannot read: {exc}") from exc
     for n, ln in enumerate(lines, 1):
         ln = ln.strip()
-        if not ln or ln.startswith("#"):
-            continue
+        if ln and not ln.startswith("#"):
+            yield n, ln
+
+
+def read_tum_list(path: Path) -> list[tuple[float, str]]:
+    """Lines ``timestamp path`` (``#`` comments) -> [(t, path)]."""
+    out = []
+    for n, ln in _data_lines(path):
         parts = ln.split()
         try:
             out.append((float(parts[0]), parts[1]))
@@ -62,14 +67,7 @@ def read_tum_list(path: Path) -> list[tuple[float, str]]:
 def read_tum_trajectory(path: Path) -> list[tuple[float, np.ndarray]]:
     """``timestamp tx ty tz qx qy qz qw`` lines -> [(t, T_world_camera [4, 4])]."""
     out = []
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise DataError(f"{path}: cannot read: {exc}") from exc
-    for n, ln in enumerate(lines, 1):
-        ln = ln.strip()
-        if not ln or ln.startswith("#"):
-            continue
+    for n, ln in _data_lines(path):
         try:
             v = [float(x) for x in ln.split()]
         except ValueError as exc:

@@ -32,7 +32,7 @@ def project_gaussians(
     Returns means2d [V, N, 2] (pixels), conics [V, N, 3] (a, b, c of the inverse of the
     2D covariance dilated by eps2d on its diagonal), depths [V, N] (camera z) and
     valid [V, N] bool (near_plane < z < far_plane). Entries of invalid Gaussians are
-    finite placeholders with zero gradient.
+    set to finite values that receive zero gradient.
     """
     n = means.shape[0]
     v = viewmats.shape[0]

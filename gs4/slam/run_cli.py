@@ -146,23 +146,18 @@ def write_plots(out: Path, metrics: dict, history: list[tuple[int, int]], trajec
         plt.close(fig)
         os.replace(tmp, out / name)
 
-    fig, ax = plt.subplots(figsize=(6, 3))
-    pf = metrics.get("per_frame") or []
-    ax.plot([m["frame"] for m in pf], [m["psnr"] for m in pf], "o-", ms=3)
-    ax.set_xlabel("frame")
-    ax.set_ylabel("PSNR (dB)")
-    ax.set_title("PSNR per evaluated frame")
-    ax.grid(alpha=0.3)
-    save(fig, "psnr.png")
+    def series(name, xs, ys, ylabel, title, style="-"):
+        fig, ax = plt.subplots(figsize=(6, 3))
+        ax.plot(xs, ys, style, ms=3)
+        ax.set_xlabel("frame")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        save(fig, name)
 
-    fig, ax = plt.subplots(figsize=(6, 3))
-    if history:
-        ax.plot([h[0] for h in history], [h[1] for h in history])
-    ax.set_xlabel("frame")
-    ax.set_ylabel("Gaussians")
-    ax.set_title("Gaussian count")
-    ax.grid(alpha=0.3)
-    save(fig, "gaussians.png")
+    pf = metrics.get("per_frame") or []
+    series("psnr.png", [m["frame"] for m in pf], [m["psnr"] for m in pf], "PSNR (dB)", "PSNR per evaluated frame", "o-")
+    series("gaussians.png", [h[0] for h in history], [h[1] for h in history], "Gaussians", "Gaussian count")
 
     fig, ax = plt.subplots(figsize=(5, 5))
     est = np.array([trajectory[i][:3, 3] for i in sorted(trajectory)]) if trajectory else np.zeros((0, 3))

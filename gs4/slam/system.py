@@ -241,14 +241,15 @@ class SLAMSystem:
                 touched.append(report.touched_frame_ids)
                 corrected = sorted(set(corrected) | set(report.frames) - {frame.index})
         self.seconds["optimisation"] += timings["optimisation"]
+        # The frame's final pose: the tracker's, unless the optimisation refined it.
+        T_final = self.trajectory().get(frame.index, T) if opt_iters else T
 
         ev = None
         if cfg.eval.live and frame.index % cfg.eval.every == 0:
             t3 = time.perf_counter()
             from gs4.slam.evaluation import evaluate_frame
 
-            pose = self.trajectory().get(frame.index, T)
-            ev = evaluate_frame(self, frame, pose, semantics=cfg.semantics)
+            ev = evaluate_frame(self, frame, T_final, semantics=cfg.semantics)
             ev["frame"] = frame.index
             self.live_eval.append(ev)
             timings["evaluation"] = time.perf_counter() - t3
@@ -260,7 +261,7 @@ class SLAMSystem:
         ids = np.unique(np.concatenate(touched)) if touched else np.zeros(0, np.int64)
         return StepResult(
             frame_index=frame.index,
-            T_world_camera=self.trajectory().get(frame.index, T),
+            T_world_camera=T_final,
             tracking_ok=True,
             tracker_message=track.message,
             is_keyframe=track.is_keyframe,
