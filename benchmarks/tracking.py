@@ -36,6 +36,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
+
+from gs4.config import with_overrides  # noqa: E402
 
 from gs4.data import open_sequence  # noqa: E402
 from gs4.metrics import ate_rmse  # noqa: E402
@@ -134,6 +137,7 @@ def main() -> int:
     ap.add_argument("--feedback", type=int, nargs="*", default=[], help="also run the SLAM system with these optimisation iterations")
     ap.add_argument("--predictor", choices=["baseline", "learned"], default="baseline")
     ap.add_argument("--method", choices=["point_to_plane", "hybrid"], default="hybrid")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="tracker config override, e.g. --set depth_max=6 (repeatable)")
     args = ap.parse_args()
     torch.set_num_threads(2)
 
@@ -146,9 +150,15 @@ def main() -> int:
     for s in args.synthetic_seeds:
         sequences.append((f"synthetic seed {s}", f"synthetic:seed={s},frames={args.frames}", args.frames))
 
-    base = TrackerConfig(method=args.method)
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set: expected KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = yaml.safe_load(value)
+    base = with_overrides(TrackerConfig(method=args.method), overrides, "--set")
     no_loop = dataclasses.replace(base, loop_max_candidates=0, local_edges=0, pose_graph_min_keyframes=10**9)
-    print(f"# {args.width}x{args.height}, method {args.method}, load average {os.getloadavg()[0]:.1f}")
+    print(f"# {args.width}x{args.height}, method {args.method}, overrides {overrides or 'none'}, load average {os.getloadavg()[0]:.1f}")
     print(f"{'sequence':26s} {'variant':12s} {'ATE cm':>7s} {'ms/frame':>9s} {'p95 ms':>7s}  info")
     for name, spec, n in sequences:
         t0 = time.perf_counter()

@@ -75,16 +75,25 @@ class TrackerConfig:
     #: Re-register a new keyframe to the previous one from the tracking estimate with these
     #: iterations per level (0 skips a level); empty keeps the tracking estimate.
     edge_refine_iterations: tuple[int, ...] = ()
-    #: Depth beyond this (metres) is ignored by the odometry.
-    depth_max: float = 4.0
+    #: Depth beyond this (metres) is ignored by the odometry (the Kinect-like sensor of the
+    #: synthetic scenes reaches 4-6 m; with 4.0, held-out seed 1000002 facing a far wall kept
+    #: under 20 % of its pixels and was lost; 6.0 changed ATE by <= 0.03 cm elsewhere).
+    depth_max: float = 6.0
     #: Correspondences farther apart than this (metres) are outliers.
     depth_outlier_trunc: float = 0.07
     depth_huber_delta: float = 0.05
     intensity_huber_delta: float = 0.1
     #: A frame needs at least this fraction of pixels with valid depth to be tracked.
     min_valid_depth_fraction: float = 0.05
-    #: Registration accepted when at least this fraction of source pixels are inliers.
+    #: Registration accepted when at least this fraction of source pixels are inliers ...
     min_fitness: float = 0.15
+    #: ... or when at least this fraction of the source's *usable* pixels (valid depth
+    #: within ``depth_max``) are inliers and at least ``min_fitness_floor`` of all pixels
+    #: are. Facing a far wall, most depth lies beyond ``depth_max``: the inlier fraction of
+    #: all pixels then stays low however well the rest registers (held-out seed 1000002
+    #: was lost at frame 48 with 0.139 of all pixels, median depth 4.6 m).
+    min_usable_fitness: float = 0.35
+    min_fitness_floor: float = 0.05
     #: Largest plausible motion between consecutive frames (hand-held at 30 fps moves
     #: 1-3 cm and 0.5-2 degrees per frame; anything beyond these is a failed registration).
     max_translation_per_frame_m: float = 0.25
@@ -133,6 +142,18 @@ class TrackerConfig:
     #: Start the trajectory at the first frame's ground-truth pose when it has one
     #: (otherwise at the identity).
     anchor_first_to_gt: bool = True
+    #: Relocalisation, for a frame that cannot be registered to the keyframe or the
+    #: previous frame, and for every frame after a lost one: it is registered to the
+    #: latest keyframe, to this many keyframes nearest the last good pose and to this many
+    #: with the most ORB matches (anywhere in the map), each from the pose prior and from
+    #: an ORB + PnP-RANSAC guess; a result must also explain ``pnp_min_inliers`` ORB
+    #: matches. The recovered frame becomes a keyframe. 0 turns relocalisation off.
+    relocalise_candidates: int = 3
+    #: ORB features per image, the matches a relocalisation must explain and the
+    #: reprojection error (pixels) that counts as explained.
+    orb_features: int = 800
+    pnp_min_inliers: int = 25
+    pnp_reprojection_px: float = 3.0
     #: Open3D (TBB) worker threads.
     num_threads: int = 2
 
@@ -191,6 +212,12 @@ def _orthonormalise(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _gray(rgb: np.ndarray) -> np.ndarray:
+    """[H, W, 3] float RGB in [0, 1] -> [H, W] uint8 grey (ITU-R 601 weights, as OpenCV)."""
+    g = rgb[..., 0] * 0.299 + rgb[..., 1] * 0.587 + rgb[..., 2] * 0.114
+    return (np.clip(g, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
 def _validate_config(config: TrackerConfig) -> None:
     positive = [
         "depth_max",
@@ -210,13 +237,14 @@ def _validate_config(config: TrackerConfig) -> None:
         "loop_correction_deg_per_m",
         "pose_graph_max_iterations",
         "pose_graph_max_correction_m",
+        "pnp_reprojection_px",
         "num_threads",
     ]
     for name in positive:
         v = getattr(config, name)
         if not v > 0:
             raise ConfigError(f"tracker.{name}: must be positive, got {v!r}")
-    for name in ("min_valid_depth_fraction", "min_fitness", "keyframe_fitness_drop", "edge_min_overlap"):
+    for name in ("min_valid_depth_fraction", "min_fitness", "min_usable_fitness", "min_fitness_floor", "keyframe_fitness_drop", "edge_min_overlap"):
         v = getattr(config, name)
         if not 0.0 <= v <= 1.0:
             raise ConfigError(f"tracker.{name}: must lie in [0, 1], got {v!r}")
@@ -227,7 +255,8 @@ def _validate_config(config: TrackerConfig) -> None:
     v = tuple(config.edge_refine_iterations)
     if any((not isinstance(k, int)) or k < 0 for k in v):
         raise ConfigError(f"tracker.edge_refine_iterations: must be a list of integers >= 0 (coarse to fine; empty = keep the tracking estimate), got {list(v)!r}")
-    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "pose_graph_min_keyframes"):
+    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "pose_graph_min_keyframes",
+                 "relocalise_candidates", "orb_features", "pnp_min_inliers"):
         v = getattr(config, name)
         if v < 0:
             raise ConfigError(f"tracker.{name}: must be >= 0, got {v!r}")
@@ -325,15 +354,37 @@ class GroundTruthTracker(Tracker):
 
 
 @dataclass
+class _View:
+    """One frame as the tracker keeps it (the latest good frame and every keyframe)."""
+
+    image: Any  # o3d.t.geometry.RGBDImage (depth Float32 metres; colour Float32 for hybrid)
+    depth: Any  # o3d.t.geometry.Image, the same depth
+    #: Fraction of pixels with usable depth (valid and within depth_max).
+    usable: float
+    gray: np.ndarray  # [H, W] uint8, for ORB features
+    depth_np: np.ndarray  # [H, W] float32 metres, 0 = missing
+    #: ORB keypoints as camera-frame 3D points [M, 3] (NaN rows where depth is missing),
+    #: pixel positions [M, 2] and descriptors [M, 32] uint8; computed on first use.
+    orb: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+@dataclass
 class _Keyframe:
     frame_index: int
     T_world_camera: np.ndarray  # [4, 4]
-    image: Any  # o3d.t.geometry.RGBDImage (depth Float32 metres; colour Float32 for hybrid)
-    depth: Any  # o3d.t.geometry.Image, the same depth
+    view: _View
     #: Inlier fraction of the first frame registered to this keyframe (the noise level).
     reference_fitness: float | None = None
     #: Length of the keyframe chain from the first keyframe to this one (metres).
     path_length: float = 0.0
+
+    @property
+    def image(self) -> Any:
+        return self.view.image
+
+    @property
+    def depth(self) -> Any:
+        return self.view.depth
 
 
 @dataclass
@@ -390,7 +441,8 @@ class Open3DTracker(Tracker):
         self._K: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
         self._last_good: int | None = None  # frame index
-        self._last_image: Any = None  # RGBDImage of the last good frame
+        self._last_view: _View | None = None  # the last good frame
+        self._lost_streak = 0  # frames lost in a row
         self._velocity = np.eye(4)  # T_prev_cur of the last good step
         self._velocity_valid = False
         self._loop_closures: list[tuple[int, int]] = []
@@ -448,14 +500,15 @@ class Open3DTracker(Tracker):
             return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
 
         image, depth_img = self._make_image(frame, depth)
+        view = _View(image, depth_img, frac, _gray(frame.rgb), depth)
 
         if not self._keyframes:
             T0 = np.eye(4)
             if cfg.anchor_first_to_gt and frame.T_world_camera is not None and is_rigid(frame.T_world_camera):
                 T0 = _orthonormalise(np.asarray(frame.T_world_camera, dtype=np.float64))
-            self._keyframes.append(_Keyframe(i, T0, image, depth_img))
+            self._keyframes.append(_Keyframe(i, T0, view))
             self._records[i] = _Record(0, np.eye(4), True)
-            self._set_last_good(i, image)
+            self._set_last_good(i, view)
             timings["total"] = time.perf_counter() - t_start
             return TrackResult(T0.copy(), True, f"frame {i}: first frame, keyframe 0", True, timings=timings, frame_index=i, fitness=1.0)
 
@@ -465,17 +518,17 @@ class Open3DTracker(Tracker):
         t0 = time.perf_counter()
         kf_pos = len(self._keyframes) - 1
         kf = self._keyframes[kf_pos]
-        reg = self._register(image, kf.image, np.linalg.inv(kf.T_world_camera) @ T_world_pred, self._criteria)
+        reg = self._register(view, kf.image, np.linalg.inv(kf.T_world_camera) @ T_world_pred, self._criteria)
         messages: list[str] = []
         loops: list[tuple[int, int]] = []
         before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
-        promoted = False
-        if not reg.ok and self._last_good != kf.frame_index and self._records[self._last_good].ok:
+        promoted = recovered = False
+        if not reg.ok and self._lost_streak == 0 and self._last_good != kf.frame_index:
             # Lost the keyframe: fall back to the previous frame and make it the keyframe.
-            reg_prev = self._register(image, self._last_image, np.linalg.inv(T_world_prev) @ T_world_pred, self._criteria)
+            reg_prev = self._register(view, self._last_view.image, np.linalg.inv(T_world_prev) @ T_world_pred, self._criteria)
             if reg_prev.ok:
                 messages.append(f"registration to keyframe {kf.frame_index} failed ({reg.why}); used frame {self._last_good}, now a keyframe")
-                msgs, lp = self._add_keyframe(self._last_good, self._last_image, self._last_image.depth, timings)
+                msgs, lp = self._add_keyframe(self._last_good, self._last_view, timings)
                 messages.extend(msgs)
                 loops.extend(lp)
                 kf_pos = len(self._keyframes) - 1
@@ -483,6 +536,21 @@ class Open3DTracker(Tracker):
                 reg = reg_prev
                 promoted = True
                 T_world_prev = self._pose_of(self._last_good)
+        if (not reg.ok or self._lost_streak > 0) and cfg.relocalise_candidates > 0:
+            t1 = time.perf_counter()
+            found = self._relocalise(i, view, T_world_prev, T_world_pred)
+            timings["relocalise"] = time.perf_counter() - t1
+            if found is not None:
+                why = f"registration to keyframe {kf.frame_index} failed ({reg.why})" if not reg.ok else "the previous frame was lost"
+                messages.append(f"{why}; relocalised against keyframe {self._keyframes[found[0]].frame_index} ({found[2]})")
+                kf_pos, reg = found[0], found[1]
+                kf = self._keyframes[kf_pos]
+                recovered = True
+            elif reg.ok:
+                # After a loss the camera may be anywhere: a dense registration alone is not trusted.
+                reg = _Registration(reg.T_target_source, reg.fitness, False,
+                                    f"the previous frame was lost and relocalisation found no keyframe whose ORB matches confirm a pose "
+                                    f"(dense registration fitness {reg.fitness:.2f} alone is not trusted)")
         timings["odometry"] = time.perf_counter() - t0
         if not reg.ok:
             return self._lost(i, f"frame {i}: odometry failed against keyframe {kf.frame_index}: {reg.why}", timings, t_start, T_world_pred)
@@ -503,23 +571,27 @@ class Open3DTracker(Tracker):
         if kf.reference_fitness is None:
             kf.reference_fitness = reg.fitness
         make_kf = (
-            kdt > cfg.keyframe_translation_m
+            recovered
+            or kdt > cfg.keyframe_translation_m
             or kdr > cfg.keyframe_rotation_deg
             or i - kf.frame_index >= cfg.keyframe_max_gap
             or reg.fitness < cfg.keyframe_fitness_drop * kf.reference_fitness
         )
         if make_kf:
-            msgs, lp = self._add_keyframe(i, image, depth_img, timings)
+            msgs, lp = self._add_keyframe(i, view, timings)
             messages.extend(msgs)
             loops.extend(lp)
         corrections, sizes = self._corrections_since(before)
-        self._set_last_good(i, image)
+        self._set_last_good(i, view)
+        self._lost_streak = 0
         T_out = self._pose_of(i)
         timings["total"] = time.perf_counter() - t_start
         if make_kf:
             head += f", new keyframe {len(self._keyframes) - 1}"
         if promoted:
             head += " after promoting the previous frame"
+        if recovered:
+            head += " after relocalisation"
         return TrackResult(
             T_out, True, "; ".join([head] + messages), make_kf, corrections, timings,
             frame_index=i, correction_sizes=sizes, loop_closures=loops, fitness=reg.fitness,
@@ -530,7 +602,7 @@ class Open3DTracker(Tracker):
         rec = self._records[i]
         return self._keyframes[rec.keyframe].T_world_camera @ rec.T_keyframe_camera
 
-    def _set_last_good(self, i: int, image: Any) -> None:
+    def _set_last_good(self, i: int, view: _View) -> None:
         prev = self._last_good
         if prev is not None and i - prev == 1 and self._records[prev].ok:
             # Both poses from the current state, so a pose-graph correction is not mistaken for motion.
@@ -540,7 +612,7 @@ class Open3DTracker(Tracker):
             self._velocity = np.eye(4)
             self._velocity_valid = False
         self._last_good = i
-        self._last_image = image
+        self._last_view = view
 
     def _lost(self, i: int, message: str, timings: dict, t_start: float, T_guess: np.ndarray | None = None) -> TrackResult:
         if T_guess is None:
@@ -550,6 +622,7 @@ class Open3DTracker(Tracker):
             self._records[i] = _Record(kf_pos, np.linalg.inv(self._keyframes[kf_pos].T_world_camera) @ T_guess, False)
         # A failed first frame has no keyframe to hang on and stays out of the trajectory.
         self._velocity_valid = False
+        self._lost_streak += 1
         timings["total"] = time.perf_counter() - t_start
         return TrackResult(np.array(T_guess, dtype=np.float64), False, message + "; tracking lost, pose is a prediction", False, timings=timings, frame_index=i)
 
@@ -563,14 +636,15 @@ class Open3DTracker(Tracker):
             color = depth_img
         return o3tg.RGBDImage(color, depth_img), depth_img
 
-    def _register(self, source: Any, target: Any, T_init: np.ndarray, criteria: list) -> _Registration:
-        """Register source onto target. T_init [4, 4] is T_target_source's initial guess."""
+    def _register(self, source: _View, target: Any, T_init: np.ndarray, criteria: list) -> _Registration:
+        """Register the source view onto the target RGBDImage. T_init [4, 4] is T_target_source's initial guess."""
         o3c, o3od = self._o3c, self._o3od
+        cfg = self.config
         if not np.isfinite(T_init).all():
             return _Registration(np.eye(4), 0.0, False, "non-finite initial guess")
         try:
             res = o3od.rgbd_odometry_multi_scale(
-                source, target, o3c.Tensor(self._K), o3c.Tensor(np.ascontiguousarray(T_init)),
+                source.image, target, o3c.Tensor(self._K), o3c.Tensor(np.ascontiguousarray(T_init)),
                 1.0, float(self.config.depth_max), criteria, self._method, self._params,
             )
         except RuntimeError as exc:  # Open3D raises when no correspondence is left
@@ -580,8 +654,13 @@ class Open3DTracker(Tracker):
         if not np.isfinite(T).all() or not is_rigid(T, tol=1e-2):
             return _Registration(np.eye(4), fitness, False, "non-finite or non-rigid transform")
         T = _orthonormalise(T)
-        if fitness < self.config.min_fitness:
-            return _Registration(T, fitness, False, f"inlier fraction {fitness:.3f} < {self.config.min_fitness}")
+        usable_fitness = fitness / max(source.usable, 1e-6)
+        if fitness < cfg.min_fitness and (usable_fitness < cfg.min_usable_fitness or fitness < cfg.min_fitness_floor):
+            return _Registration(
+                T, fitness, False,
+                f"inlier fraction {fitness:.3f} < {cfg.min_fitness} of all pixels, {usable_fitness:.3f} of usable pixels "
+                f"(accepted from {cfg.min_usable_fitness} with at least {cfg.min_fitness_floor} of all)",
+            )
         return _Registration(T, fitness, True, "")
 
     def _information(self, source_depth: Any, target_depth: Any, T_target_source: np.ndarray) -> np.ndarray:
@@ -610,8 +689,9 @@ class Open3DTracker(Tracker):
                 sizes[kf.frame_index] = (dt, dr)
         return corrections, sizes
 
-    def _add_keyframe(self, i: int, image: Any, depth_img: Any, timings: dict) -> tuple[list[str], list[tuple[int, int]]]:
+    def _add_keyframe(self, i: int, view: _View, timings: dict) -> tuple[list[str], list[tuple[int, int]]]:
         cfg = self.config
+        depth_img = view.depth
         t0 = time.perf_counter()
         rec = self._records[i]
         prev_pos = rec.keyframe
@@ -619,7 +699,7 @@ class Open3DTracker(Tracker):
         T_prev_new = rec.T_keyframe_camera
         messages: list[str] = []
         # Odometry edge: the tracking estimate, optionally re-registered from it.
-        reg = self._register(image, prev.image, T_prev_new, self._refine_criteria) if self._refine_criteria else None
+        reg = self._register(view, prev.image, T_prev_new, self._refine_criteria) if self._refine_criteria else None
         if reg is not None and reg.ok:
             ddt, ddr = pose_change(T_prev_new, reg.T_target_source)
             if ddt < cfg.loop_max_correction_m and ddr < cfg.loop_max_correction_deg:
@@ -628,7 +708,7 @@ class Open3DTracker(Tracker):
         new_pos = len(self._keyframes)
         T_world_new = prev.T_world_camera @ T_prev_new
         path = prev.path_length + float(np.linalg.norm(T_prev_new[:3, 3]))
-        self._keyframes.append(_Keyframe(i, T_world_new, image, depth_img, path_length=path))
+        self._keyframes.append(_Keyframe(i, T_world_new, view, path_length=path))
         self._records[i] = _Record(new_pos, np.eye(4), True)
         self._edges.append(_Edge(new_pos, prev_pos, T_prev_new, info, False))
         timings["keyframe"] = timings.get("keyframe", 0.0) + time.perf_counter() - t0
@@ -638,7 +718,7 @@ class Open3DTracker(Tracker):
         for cand_pos in self._candidates(new_pos, prev_pos):
             cand = self._keyframes[cand_pos]
             T_init = np.linalg.inv(cand.T_world_camera) @ T_world_new
-            reg = self._register(image, cand.image, T_init, self._kf_criteria)
+            reg = self._register(view, cand.image, T_init, self._kf_criteria)
             if not reg.ok:
                 continue
             ddt, ddr = pose_change(T_init, reg.T_target_source)
@@ -663,6 +743,122 @@ class Open3DTracker(Tracker):
             messages.append(self._optimise_pose_graph(i))
             timings["pose_graph"] = timings.get("pose_graph", 0.0) + time.perf_counter() - t0
         return messages, loops
+
+    # -- recovery -------------------------------------------------------------------------
+    def _orb(self, view: _View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ORB features of a view: camera-frame points [M, 3] (NaN without depth), pixels [M, 2], descriptors [M, 32]."""
+        if view.orb is None:
+            import cv2
+
+            orb = cv2.ORB_create(nfeatures=int(self.config.orb_features))
+            kps, desc = orb.detectAndCompute(view.gray, None)
+            if desc is None or not kps:
+                view.orb = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 32), np.uint8))
+                return view.orb
+            uv = np.array([kp.pt for kp in kps], dtype=np.float64)  # [M, 2]
+            H, W = view.depth_np.shape
+            ui = np.clip(np.round(uv[:, 0]).astype(int), 0, W - 1)
+            vi = np.clip(np.round(uv[:, 1]).astype(int), 0, H - 1)
+            z = view.depth_np[vi, ui].astype(np.float64)
+            z = np.where((z > 0) & (z <= self.config.depth_max), z, np.nan)
+            K = self._K
+            xyz = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z], axis=1)
+            view.orb = (xyz, uv, desc)
+        return view.orb
+
+    def _orb_matches(self, view: _View, kf: _Keyframe) -> tuple[np.ndarray, np.ndarray]:
+        """Cross-checked ORB matches between a keyframe and a view: keyframe points [M, 3] (with depth) and view pixels [M, 2]."""
+        import cv2
+
+        xyz_k, _, desc_k = self._orb(kf.view)
+        _, uv_c, desc_c = self._orb(view)
+        if len(desc_k) < 8 or len(desc_c) < 8:
+            return np.zeros((0, 3)), np.zeros((0, 2))
+        matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(desc_k, desc_c)
+        pairs = np.array([(m.queryIdx, m.trainIdx) for m in matches if np.isfinite(xyz_k[m.queryIdx, 2])], dtype=np.int64).reshape(-1, 2)
+        return xyz_k[pairs[:, 0]], uv_c[pairs[:, 1]]
+
+    def _pnp_guess(self, xyz_k: np.ndarray, uv_c: np.ndarray) -> np.ndarray | None:
+        """T_keyframe_camera [4, 4] from matched keyframe points [M, 3] / view pixels [M, 2] by PnP-RANSAC, or None."""
+        import cv2
+
+        if len(xyz_k) < self.config.pnp_min_inliers:
+            return None
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            xyz_k.astype(np.float64), uv_c.astype(np.float64), self._K, None,
+            iterationsCount=200, reprojectionError=float(self.config.pnp_reprojection_px), confidence=0.999, flags=cv2.SOLVEPNP_EPNP,
+        )
+        if not ok or inliers is None or len(inliers) < self.config.pnp_min_inliers:
+            return None
+        R, _ = cv2.Rodrigues(rvec)
+        T_cam_kf = np.eye(4)
+        T_cam_kf[:3, :3] = R
+        T_cam_kf[:3, 3] = tvec.ravel()
+        return np.linalg.inv(T_cam_kf) if np.isfinite(T_cam_kf).all() else None
+
+    def _reprojection_inliers(self, xyz_k: np.ndarray, uv_c: np.ndarray, T_kf_cam: np.ndarray) -> int:
+        """How many matches (keyframe points [M, 3], view pixels [M, 2]) a pose T_keyframe_camera explains to pnp_reprojection_px."""
+        if not len(xyz_k):
+            return 0
+        T = np.linalg.inv(T_kf_cam)
+        p = xyz_k @ T[:3, :3].T + T[:3, 3]
+        z = p[:, 2]
+        front = z > 1e-3
+        u = self._K[0, 0] * p[:, 0] / np.where(front, z, 1.0) + self._K[0, 2]
+        v = self._K[1, 1] * p[:, 1] / np.where(front, z, 1.0) + self._K[1, 2]
+        err = np.hypot(u - uv_c[:, 0], v - uv_c[:, 1])
+        return int(np.sum(front & (err < self.config.pnp_reprojection_px)))
+
+    def _relocalise_candidates(self, view: _View, T_world_prev: np.ndarray) -> list[int]:
+        """Keyframe positions to try: the latest, the nearest to the last good pose, and those with the most ORB matches."""
+        import cv2
+
+        cfg = self.config
+        latest = len(self._keyframes) - 1
+        near = sorted(range(latest), key=lambda p: (float(np.linalg.norm(self._keyframes[p].T_world_camera[:3, 3] - T_world_prev[:3, 3])), -p))
+        desc_c = self._orb(view)[2]
+        by_matches: list[int] = []
+        if len(desc_c) >= 8:
+            bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+            counts = [(len(bf.match(d, desc_c)) if len(d := self._orb(kf.view)[2]) >= 8 else 0, p) for p, kf in enumerate(self._keyframes[:latest])]
+            by_matches = [p for _, p in sorted(counts, key=lambda c: (-c[0], -c[1]))]
+        out = [latest]
+        for p in near[: cfg.relocalise_candidates] + by_matches[: cfg.relocalise_candidates]:
+            if p not in out:
+                out.append(p)
+        return out
+
+    def _relocalise(self, i: int, view: _View, T_world_prev: np.ndarray, T_world_pred: np.ndarray) -> tuple[int, _Registration, str] | None:
+        """Register a frame that normal tracking could not place; the best verified registration or None.
+
+        Each candidate keyframe is registered from the pose prior and from an ORB +
+        PnP-RANSAC guess with the keyframe iterations. A result must pass the inlier test
+        and explain at least ``pnp_min_inliers`` ORB matches to ``pnp_reprojection_px``:
+        in a room, walls and floor let dense registration converge to wrong poses with a
+        fair inlier fraction (0.2-0.5 on ICL), so dense evidence alone is not trusted here.
+        The result with the most explained matches wins.
+        """
+        cfg = self.config
+        best = None
+        for p in self._relocalise_candidates(view, T_world_prev):
+            kf = self._keyframes[p]
+            xyz_k, uv_c = self._orb_matches(view, kf)
+            if len(xyz_k) < cfg.pnp_min_inliers:
+                continue
+            inits = [("pose prior", np.linalg.inv(kf.T_world_camera) @ T_world_pred)]
+            guess = self._pnp_guess(xyz_k, uv_c)
+            if guess is not None:
+                inits.append(("ORB + PnP", guess))
+            for how, T_init in inits:
+                reg = self._register(view, kf.image, T_init, self._kf_criteria)
+                if not reg.ok:
+                    continue
+                n = self._reprojection_inliers(xyz_k, uv_c, reg.T_target_source)
+                if n < cfg.pnp_min_inliers:
+                    continue
+                if best is None or n > best[3]:
+                    best = (p, reg, f"from the {how}, fitness {reg.fitness:.2f}, {n} of {len(xyz_k)} ORB matches explained", n)
+        return None if best is None else best[:3]
 
     def _candidates(self, new_pos: int, prev_pos: int) -> list[int]:
         cfg = self.config

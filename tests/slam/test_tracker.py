@@ -220,3 +220,55 @@ def test_open3d_tracks_a_small_synthetic_sequence_against_ground_truth():
     assert all(r.ok for r in results), [r.message for r in results if not r.ok]
     # Ground truth is exact here; 12 frames of hand-held motion with Kinect-like depth noise.
     assert _ate_cm(tracker, frames) < 1.5
+
+
+def test_frame_with_little_usable_depth_is_judged_on_its_usable_pixels(icl_frames):
+    """Most depth beyond range (a far wall): the inlier test looks at the usable pixels."""
+    frames = icl_frames[:6]
+    # Keep depth only in a band of rows: 15 % of the pixels usable, as when the rest is too far.
+    band = np.zeros_like(frames[5].depth)
+    band[60:78] = frames[5].depth[60:78]
+    sparse = dataclasses.replace(frames[5], depth=band)
+    full = make_tracker(TrackerConfig())
+    T_full = [full.track(f) for f in frames][-1].T_world_camera
+    results = {}
+    for floor_only in (False, True):
+        cfg = TrackerConfig(min_usable_fitness=1.0 if floor_only else TrackerConfig.min_usable_fitness, relocalise_candidates=0)
+        tracker = make_tracker(cfg)
+        for f in frames[:5]:
+            assert tracker.track(f).ok
+        results[floor_only] = tracker.track(sparse)
+    r = results[False]
+    assert r.ok, r.message
+    assert r.fitness < TrackerConfig.min_fitness  # under the all-pixel threshold ...
+    assert pose_change(r.T_world_camera, T_full)[0] < 0.02  # ... and where full depth puts it
+    lost = results[True]
+    assert not lost.ok and "usable pixels" in lost.message and "frame 5" in lost.message
+
+
+def test_relocalises_after_a_loss_and_refuses_what_it_cannot_verify(icl_frames):
+    """Walk 0..29, lose a frame, come back as frame 12's view: ORB + PnP finds the keyframe."""
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames:
+        assert tracker.track(f).ok
+    n = len(icl_frames)
+    blank = dataclasses.replace(icl_frames[-1], index=n, depth=np.zeros_like(icl_frames[-1].depth))
+    assert not tracker.track(blank).ok
+    # A textureless view after the loss: nothing confirms a pose, so it stays lost.
+    grey = dataclasses.replace(icl_frames[12], index=n + 1, rgb=np.full_like(icl_frames[12].rgb, 0.5))
+    r = tracker.track(grey)
+    assert not r.ok and f"frame {n + 1}" in r.message and "relocalisation found no keyframe" in r.message
+    before = tracker.trajectory()
+    back = dataclasses.replace(icl_frames[12], index=n + 2)
+    r = tracker.track(back)
+    assert r.ok and r.is_keyframe, r.message
+    assert "relocalised against keyframe" in r.message and "ORB matches explained" in r.message
+    dt, dr = pose_change(r.T_world_camera, icl_frames[12].T_world_camera)
+    assert dt < 0.02 and dr < 1.0, (dt, dr)
+    # Tracking goes on from there with the ordinary frame-to-keyframe path.
+    nxt = tracker.track(dataclasses.replace(icl_frames[13], index=n + 3))
+    assert nxt.ok and "relocalised" not in nxt.message, nxt.message
+    assert pose_change(nxt.T_world_camera, icl_frames[13].T_world_camera)[0] < 0.02
+    # Poses of the frames before the loss were not disturbed beyond pose-graph corrections.
+    after = tracker.trajectory()
+    assert max(pose_change(before[i], after[i])[0] for i in range(n)) < 0.02
