@@ -17,6 +17,16 @@ The SLAM system calls :meth:`Tracker.track` once per frame, in order. Two tracke
   after every accepted loop closure and, once there are more than
   ``pose_graph_min_keyframes`` keyframes, after every new keyframe. Non-keyframes store
   their pose relative to their keyframe, so they follow it when it is corrected.
+  A registration passes when enough pixels are inliers, counted over all pixels or over
+  the pixels with usable depth (so a view of a far wall, most of it beyond
+  ``depth_max``, is not lost for what the sensor could not see). **Relocalisation**: a
+  frame that registers neither to the keyframe nor to the previous frame, and every
+  frame after a lost one, is registered to the latest keyframe, to the keyframes nearest
+  the last good pose and to those with the most ORB matches anywhere in the map, from the
+  pose prior and from an ORB + PnP-RANSAC guess; a result counts only if its pose also
+  explains enough ORB matches (walls and floors let dense registration converge to wrong
+  poses with a fair inlier fraction). The relocalised frame becomes a keyframe with an
+  edge to the keyframe it was found against.
 - ``gt``: the dataset's poses (``frame.T_world_camera``), for ablations and trusted poses.
 
 Open3D's convention, used throughout: registering source frame s to target frame t gives

@@ -20,7 +20,8 @@ Data parallel: under ``torchrun`` every process draws its own windows and the gr
 are averaged with ``torch.distributed.all_reduce`` (gloo on CPU, NCCL on CUDA) before each
 optimiser step. Checkpoints (model, optimiser, step, RNG) go to ``out_dir/last.pt`` every
 ``checkpoint_every`` steps; a rerun resumes from it. The loadable model is written to
-``out_dir/refiner.pt`` (copy it to ``checkpoints/refiner.pt`` to ship it), the metrics to
+``out_dir/refiner.pt`` and, after each validation that beats the best PSNR gain so far,
+``out_dir/refiner_best.pt`` (copy one to ``checkpoints/refiner.pt`` to ship it), the metrics to
 ``out_dir/log.jsonl`` and the curve to ``out_dir/curve.png``.
 """
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import math
 import os
 import random
 import time
@@ -396,12 +398,14 @@ def train(config: RefinerTrainConfig, *, resume: bool = True, config_path: str |
         opt = torch.optim.AdamW(refiner.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         log = MetricsLog(out / "log.jsonl", enabled=info.is_main)
         step = 0
+        best_gain = -math.inf  # best validation PSNR gain so far (refiner_best.pt)
         last = out / "last.pt"
         if resume and last.is_file():
             state = load_checkpoint(last)
             refiner.load_state_dict(state["model"])
             opt.load_state_dict(state["optimizer"])
             step = int(state["step"])
+            best_gain = float(state.get("best_gain", -math.inf))
             if "rng" in state and "py_rng" in state:
                 set_rng_state(state["rng"])
                 rng.setstate(state["py_rng"])
@@ -441,11 +445,16 @@ def train(config: RefinerTrainConfig, *, resume: bool = True, config_path: str |
                 log.write({"step": step, "split": "train", "frames": length, **rec})
             if info.is_main and val and (step % config.val_every == 0 or step == config.total_steps):
                 refiner.eval()
-                log.write({"step": step, "split": "val", **validate(val, refiner, config)})
+                res = validate(val, refiner, config)
+                log.write({"step": step, "split": "val", **res})
+                if res["val_psnr_gain"] > best_gain:
+                    # Model selection on the validation windows: the best step is kept apart.
+                    best_gain = res["val_psnr_gain"]
+                    save_refiner(out / "refiner_best.pt", refiner, {"step": step, "val_psnr_gain": best_gain})
                 refiner.train()
             if info.is_main and (step % config.checkpoint_every == 0 or step == config.total_steps):
                 save_checkpoint(last, {"model": refiner.state_dict(), "optimizer": opt.state_dict(), "step": step, "rng": rng_state(),
-                                       "py_rng": rng.getstate(), "config_path": config_path})
+                                       "py_rng": rng.getstate(), "config_path": config_path, "best_gain": best_gain})
                 save_refiner(out / "refiner.pt", refiner, {"step": step})
                 plot_curves(log.read(), out / "curve.png", ("total", "rgb_l1", "depth_l1", "semantic_ce", "opacity_l1", "val_psnr", "val_psnr_gain", "gaussians"),
                             title="Gaussian Refinement Network")

@@ -184,6 +184,10 @@ def test_cli_with_yaml_config_and_overrides(scene, predictor_ckpt, tmp_path):
     recs = [json.loads(line) for line in (tmp_path / "o" / "log.jsonl").read_text().splitlines()]
     val = [r for r in recs if r["split"] == "val"]
     assert len(val) == 1 and np.isfinite(val[0]["val_psnr"]) and "val_psnr_gain" in val[0]
+    # The first validation is the best so far: it is kept as refiner_best.pt with its step and gain.
+    best = torch.load(tmp_path / "o" / "refiner_best.pt", weights_only=False)
+    assert best["step"] == 1 and best["val_psnr_gain"] == pytest.approx(val[0]["val_psnr_gain"])
+    assert isinstance(load_refiner(tmp_path / "o" / "refiner_best.pt", feature_dim=64), GaussianRefinementNetwork)
 
 
 def test_config_errors(scene, predictor_ckpt, tmp_path):
