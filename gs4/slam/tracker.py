@@ -365,17 +365,52 @@ class GroundTruthTracker(Tracker):
 
 @dataclass
 class _View:
-    """One frame as the tracker keeps it (the latest good frame and every keyframe)."""
+    """One frame as the tracker keeps it (the latest good frame and every keyframe).
 
-    image: Any  # o3d.t.geometry.RGBDImage (depth Float32 metres; colour Float32 for hybrid)
-    depth: Any  # o3d.t.geometry.Image, the same depth
+    Only compact arrays are stored (~0.6 MB at 320x240); the Open3D images the odometry
+    needs are built from them on use and cached only while the view is *hot* (the latest
+    keyframe and the last good frame), so hundreds of keyframes stay cheap to hold.
+    """
+
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth_np: np.ndarray  # [H, W] float32 metres, 0 = missing
     #: Fraction of pixels with usable depth (valid and within depth_max).
     usable: float
     gray: np.ndarray  # [H, W] uint8, for ORB features
-    depth_np: np.ndarray  # [H, W] float32 metres, 0 = missing
+    hybrid: bool  # the odometry reads colour (hybrid) or depth only
     #: ORB keypoints as camera-frame 3D points [M, 3] (NaN rows where depth is missing),
     #: pixel positions [M, 2] and descriptors [M, 32] uint8; computed on first use.
     orb: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    hot: bool = True
+    _o3d: tuple[Any, Any] | None = None
+
+    def o3d(self) -> tuple[Any, Any]:
+        """(o3d.t.geometry.RGBDImage with Float32 colour and depth, the depth Image)."""
+        if self._o3d is not None:
+            return self._o3d
+        import open3d.core as o3c
+        import open3d.t.geometry as o3tg
+
+        depth = o3tg.Image(o3c.Tensor(self.depth_np))
+        # Point-to-plane reads only the depth; the colour slot then holds the same image.
+        color = o3tg.Image(o3c.Tensor(self.rgb.astype(np.float32) * np.float32(1.0 / 255.0))) if self.hybrid else depth
+        out = (o3tg.RGBDImage(color, depth), depth)
+        if self.hot:
+            self._o3d = out
+        return out
+
+    @property
+    def image(self) -> Any:
+        return self.o3d()[0]
+
+    @property
+    def depth(self) -> Any:
+        return self.o3d()[1]
+
+    def cool(self) -> None:
+        """No longer in every frame's use: drop the cached Open3D images."""
+        self.hot = False
+        self._o3d = None
 
 
 @dataclass
@@ -452,6 +487,7 @@ class Open3DTracker(Tracker):
         self._size: tuple[int, int] | None = None
         self._last_good: int | None = None  # frame index
         self._last_view: _View | None = None  # the last good frame
+        self._hot_views: list[_View] = []  # views whose Open3D images are cached
         self._lost_streak = 0  # frames lost in a row
         self._velocity = np.eye(4)  # T_prev_cur of the last good step
         self._velocity_valid = False
@@ -509,8 +545,8 @@ class Open3DTracker(Tracker):
         if frac < cfg.min_valid_depth_fraction:
             return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
 
-        image, depth_img = self._make_image(frame, depth)
-        view = _View(image, depth_img, frac, _gray(frame.rgb), depth)
+        rgb8 = (np.clip(frame.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        view = _View(rgb8, np.ascontiguousarray(depth), frac, _gray(frame.rgb), self.config.method == "hybrid")
 
         if not self._keyframes:
             T0 = np.eye(4)
@@ -623,6 +659,12 @@ class Open3DTracker(Tracker):
             self._velocity_valid = False
         self._last_good = i
         self._last_view = view
+        # Only the last good frame and the latest keyframe keep their Open3D images.
+        hot = [view, self._keyframes[-1].view]
+        for old in self._hot_views:
+            if all(old is not h for h in hot):
+                old.cool()
+        self._hot_views = hot
 
     def _lost(self, i: int, message: str, timings: dict, t_start: float, T_guess: np.ndarray | None = None) -> TrackResult:
         if T_guess is None:
@@ -635,16 +677,6 @@ class Open3DTracker(Tracker):
         self._lost_streak += 1
         timings["total"] = time.perf_counter() - t_start
         return TrackResult(np.array(T_guess, dtype=np.float64), False, message + "; tracking lost, pose is a prediction", False, timings=timings, frame_index=i)
-
-    def _make_image(self, frame: Frame, depth: np.ndarray) -> tuple[Any, Any]:
-        o3c, o3tg = self._o3c, self._o3tg
-        depth_img = o3tg.Image(o3c.Tensor(np.ascontiguousarray(depth), device=self._device))
-        if self.config.method == "hybrid":
-            color = o3tg.Image(o3c.Tensor(np.ascontiguousarray(frame.rgb), device=self._device))
-        else:
-            # Point-to-plane reads only the depth; the colour slot holds the same image.
-            color = depth_img
-        return o3tg.RGBDImage(color, depth_img), depth_img
 
     def _register(self, source: _View, target: Any, T_init: np.ndarray, criteria: list) -> _Registration:
         """Register the source view onto the target RGBDImage. T_init [4, 4] is T_target_source's initial guess."""
