@@ -80,17 +80,20 @@ def run_f2f(frames: list, cfg: TrackerConfig) -> tuple[dict, list[float], dict]:
     traj = {0: T.copy()}
     prev = image(frames[0])
     vel = np.eye(4)
-    times = []
+    times, failed = [], 0
     for f in frames[1:]:
         t0 = time.perf_counter()
         cur = image(f)
-        r = od.rgbd_odometry_multi_scale(cur, prev, K, o3c.Tensor(vel), 1.0, cfg.depth_max, crit, method, params)
-        vel = r.transformation.numpy()
+        try:
+            r = od.rgbd_odometry_multi_scale(cur, prev, K, o3c.Tensor(vel), 1.0, cfg.depth_max, crit, method, params)
+            vel = r.transformation.numpy()
+        except RuntimeError:  # e.g. a singular system: keep the constant-velocity guess
+            failed += 1
         T = T @ vel
         traj[f.index] = T.copy()
         prev = cur
         times.append(time.perf_counter() - t0)
-    return traj, times, {}
+    return traj, times, {"failed": failed}
 
 
 def run_tracker(frames: list, cfg: TrackerConfig) -> tuple[dict, list[float], dict]:
