@@ -84,6 +84,32 @@ class RenderedView:
     alpha: np.ndarray  # [H, W] float32
 
 
+@dataclass
+class _KeptFrame:
+    """A keyframe as the optimisation needs it, about 0.5 MB at 320x240 instead of 1.8.
+
+    rgb [H, W, 3] uint8 (the optimisation renders without semantics, so no labels);
+    depth [H, W] float32 metres. ``frame()`` gives it back as a :class:`Frame` (float RGB
+    quantised to 8 bits, as the RGB of real sensors already is).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_world_camera: np.ndarray | None
+    index: int
+    timestamp: float
+
+    @classmethod
+    def of(cls, frame: Frame) -> "_KeptFrame":
+        rgb = (np.clip(frame.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        return cls(rgb, frame.depth, frame.K, frame.T_world_camera, frame.index, frame.timestamp)
+
+    def frame(self) -> Frame:
+        return Frame(self.rgb.astype(np.float32) * np.float32(1.0 / 255.0), self.depth, self.K, self.T_world_camera,
+                     None, index=self.index, timestamp=self.timestamp)
+
+
 class SLAMSystem:
     """GS4 (or the per-scene baseline) over a stream of frames of one camera."""
 
@@ -130,8 +156,8 @@ class SLAMSystem:
             self.mapper = Mapper(cfg.mapping, self.refiner, self.map)
         else:
             self.mapper = BaselineMapper(cfg.baseline, self.map)
-        #: Keyframes kept for the optimisation (frame index -> frame).
-        self._stored: dict[int, Frame] = {}
+        #: Keyframes kept for the optimisation (frame index -> compact copy, see _KeptFrame).
+        self._stored: dict[int, _KeptFrame] = {}
         self._last_frame: Frame | None = None
         self._last_T: np.ndarray | None = None
         self.frames_processed = 0
@@ -225,7 +251,7 @@ class SLAMSystem:
 
         self._last_frame, self._last_T = frame, T.copy()
         if track.is_keyframe:
-            self._stored[frame.index] = frame
+            self._stored[frame.index] = _KeptFrame.of(frame)
         corrected = sorted(track.corrections)
 
         opt_iters = 0
@@ -282,7 +308,7 @@ class SLAMSystem:
 
         oc = self.config.optimiser
         traj = self.trajectory()
-        known = {i: f for i, f in self._stored.items() if i in traj}
+        known = {i: f.frame() for i, f in self._stored.items() if i in traj}
         if self._last_frame is not None:
             known[self._last_frame.index] = self._last_frame
         sizes = {i: v for i, v in correction_sizes.items() if i in known}
@@ -436,7 +462,7 @@ class SLAMSystem:
         if not track.ok:
             raise TrackingError(f"frame {last}: cannot restart tracking from the saved pose: {track.message}")
         self._prefix_trajectory = {i: T for i, T in traj.items() if i != last}
-        self._stored = {last: last_frame}
+        self._stored = {last: _KeptFrame.of(last_frame)}
         self._last_frame, self._last_T = last_frame, traj[last]
         self.frames_processed = int(meta.get("frames_processed", len(traj)))
         self.last_frame_index = last

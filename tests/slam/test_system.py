@@ -66,6 +66,25 @@ def test_snapshot_render_stage_switch_and_optimise_now():
     assert after.shape == before.shape and not np.allclose(after, before)
 
 
+def test_keyframes_are_kept_compact_for_the_optimisation():
+    """Kept keyframes hold 8-bit colour and no labels (a quarter of a Frame's bytes) and come back as Frames."""
+    from gs4.slam.system import _KeptFrame
+
+    system, seq = _system(**{"optimiser.iterations": 0})
+    for i in range(4):
+        system.step(seq[i])
+    kept = system._stored
+    assert kept and set(kept) <= set(system.keyframe_indices)
+    for i, k in kept.items():
+        assert isinstance(k, _KeptFrame) and k.rgb.dtype == np.uint8
+        f = k.frame()
+        assert f.index == i and f.labels is None and f.rgb.dtype == np.float32
+        np.testing.assert_allclose(f.rgb, seq[i].rgb, atol=0.5 / 255 + 1e-6)
+        np.testing.assert_array_equal(f.depth, seq[i].depth)
+    full = seq[0]
+    assert k.rgb.nbytes + k.depth.nbytes < 0.4 * (full.rgb.nbytes + full.depth.nbytes + full.rgb[..., 0].astype(np.int64).nbytes)
+
+
 def test_tracking_failure_keeps_last_good_map():
     from dataclasses import replace
 
