@@ -87,7 +87,8 @@ class TrackerConfig:
     edge_refine_iterations: tuple[int, ...] = ()
     #: Depth beyond this (metres) is ignored by the odometry (the Kinect-like sensor of the
     #: synthetic scenes reaches 4-6 m; with 4.0, held-out seed 1000002 facing a far wall kept
-    #: under 20 % of its pixels and was lost; 6.0 changed ATE by <= 0.03 cm elsewhere).
+    #: under 20 % of its pixels and was lost; with loop closure, 6.0 against 4.0 changed ATE on
+    #: ICL and held-out seeds 1000000 / 1000001 by <= 0.03 cm).
     depth_max: float = 6.0
     #: Correspondences farther apart than this (metres) are outliers.
     depth_outlier_trunc: float = 0.07
@@ -554,6 +555,7 @@ class Open3DTracker(Tracker):
                 T0 = _orthonormalise(np.asarray(frame.T_world_camera, dtype=np.float64))
             self._keyframes.append(_Keyframe(i, T0, view))
             self._records[i] = _Record(0, np.eye(4), True)
+            self._lost_streak = 0  # frames lost before the first keyframe leave nothing to relocalise against
             self._set_last_good(i, view)
             timings["total"] = time.perf_counter() - t_start
             return TrackResult(T0.copy(), True, f"frame {i}: first frame, keyframe 0", True, timings=timings, frame_index=i, fitness=1.0)

@@ -272,3 +272,12 @@ def test_relocalises_after_a_loss_and_refuses_what_it_cannot_verify(icl_frames):
     # Poses of the frames before the loss were not disturbed beyond pose-graph corrections.
     after = tracker.trajectory()
     assert max(pose_change(before[i], after[i])[0] for i in range(n)) < 0.02
+
+
+def test_lost_first_frame_does_not_force_relocalisation_later(icl_frames):
+    tracker = make_tracker(TrackerConfig())
+    blank = dataclasses.replace(icl_frames[0], depth=np.zeros_like(icl_frames[0].depth))
+    assert not tracker.track(blank).ok
+    assert tracker.track(icl_frames[1]).is_keyframe
+    r = tracker.track(icl_frames[2])
+    assert r.ok and "relocalis" not in r.message, r.message
