@@ -308,14 +308,15 @@ class SLAMSystem:
 
         oc = self.config.optimiser
         traj = self.trajectory()
-        known = {i: f.frame() for i, f in self._stored.items() if i in traj}
+        # Kept keyframes become Frames only once chosen (a few per call, not every keyframe).
+        known: dict[int, _KeptFrame | Frame] = {i: f for i, f in self._stored.items() if i in traj}
         if self._last_frame is not None:
             known[self._last_frame.index] = self._last_frame
         sizes = {i: v for i, v in correction_sizes.items() if i in known}
         chosen = [i for i in select_frames(sizes, current, oc, [i for i in self.keyframe_indices if i in known]) if i in known]
         if not chosen:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
-        frames = [known[i] for i in chosen]
+        frames = [f.frame() if isinstance(f, _KeptFrame) else f for f in (known[i] for i in chosen)]
         Ts = np.stack([traj.get(i, self._last_T) for i in chosen])
         t0 = time.perf_counter()
         result = optimise(self.map, frames, Ts, iterations, oc)
