@@ -66,6 +66,11 @@ def _describe(x: object) -> str:
     return type(x).__name__
 
 
+def rgb_to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """Float RGB [H, W, 3] in [0, 1] -> 8-bit RGB [H, W, 3] uint8 (clipped, rounded)."""
+    return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
 def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
     """Intrinsics for an image resized from src_size (W, H) to dst_size (W, H).
 

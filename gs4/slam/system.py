@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from gs4.camera import invert_se3, quat_to_rotmat
-from gs4.data.frame import Frame
+from gs4.data.frame import Frame, rgb_to_uint8
 from gs4.errors import GS4Error, TrackingError
 from gs4.gaussians import GaussianMap
 from gs4.render import intrinsics_pixel_centre_to_corner, rasterize
@@ -102,8 +102,7 @@ class _KeptFrame:
 
     @classmethod
     def of(cls, frame: Frame) -> "_KeptFrame":
-        rgb = (np.clip(frame.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-        return cls(rgb, frame.depth, frame.K, frame.T_world_camera, frame.index, frame.timestamp)
+        return cls(rgb_to_uint8(frame.rgb), frame.depth, frame.K, frame.T_world_camera, frame.index, frame.timestamp)
 
     def frame(self) -> Frame:
         return Frame(self.rgb.astype(np.float32) * np.float32(1.0 / 255.0), self.depth, self.K, self.T_world_camera,

@@ -52,7 +52,7 @@ from typing import Any, Literal
 import numpy as np
 
 from gs4.camera import is_rigid
-from gs4.data.frame import Frame
+from gs4.data.frame import Frame, rgb_to_uint8
 from gs4.errors import ConfigError, TrackingError
 
 __all__ = [
@@ -464,14 +464,12 @@ class Open3DTracker(Tracker):
         super().__init__(config)
         import open3d as o3d
         import open3d.core as o3c
-        import open3d.t.geometry as o3tg
         import open3d.t.pipelines.odometry as o3od
         from open3d.pipelines import registration as o3reg
 
-        self._o3d, self._o3c, self._o3tg, self._o3od, self._o3reg = o3d, o3c, o3tg, o3od, o3reg
+        self._o3d, self._o3c, self._o3od, self._o3reg = o3d, o3c, o3od, o3reg
         o3d.utility.set_max_threads(int(config.num_threads))
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-        self._device = o3c.Device("CPU:0")
         self._method = o3od.Method.PointToPlane if config.method == "point_to_plane" else o3od.Method.Hybrid
         self._params = o3od.OdometryLossParams(config.depth_outlier_trunc, config.depth_huber_delta, config.intensity_huber_delta)
         self._criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.iterations]
@@ -546,8 +544,7 @@ class Open3DTracker(Tracker):
         if frac < cfg.min_valid_depth_fraction:
             return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
 
-        rgb8 = (np.clip(frame.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-        view = _View(rgb8, np.ascontiguousarray(depth), frac, _gray(frame.rgb), self.config.method == "hybrid")
+        view = _View(rgb_to_uint8(frame.rgb), np.ascontiguousarray(depth), frac, _gray(frame.rgb), self.config.method == "hybrid")
 
         if not self._keyframes:
             T0 = np.eye(4)
@@ -810,17 +807,18 @@ class Open3DTracker(Tracker):
             view.orb = (xyz, uv, desc)
         return view.orb
 
-    def _orb_matches(self, view: _View, kf: _Keyframe) -> tuple[np.ndarray, np.ndarray]:
-        """Cross-checked ORB matches between a keyframe and a view: keyframe points [M, 3] (with depth) and view pixels [M, 2]."""
+    def _orb_matches(self, view: _View, kf: _Keyframe) -> tuple[np.ndarray, np.ndarray, int]:
+        """Cross-checked ORB matches between a keyframe and a view: keyframe points [M, 3] (those
+        with depth), view pixels [M, 2], and the number of matches with or without depth."""
         import cv2
 
         xyz_k, _, desc_k = self._orb(kf.view)
         _, uv_c, desc_c = self._orb(view)
         if len(desc_k) < 8 or len(desc_c) < 8:
-            return np.zeros((0, 3)), np.zeros((0, 2))
+            return np.zeros((0, 3)), np.zeros((0, 2)), 0
         matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(desc_k, desc_c)
         pairs = np.array([(m.queryIdx, m.trainIdx) for m in matches if np.isfinite(xyz_k[m.queryIdx, 2])], dtype=np.int64).reshape(-1, 2)
-        return xyz_k[pairs[:, 0]], uv_c[pairs[:, 1]]
+        return xyz_k[pairs[:, 0]], uv_c[pairs[:, 1]], len(matches)
 
     def _pnp_guess(self, xyz_k: np.ndarray, uv_c: np.ndarray) -> np.ndarray | None:
         """T_keyframe_camera [4, 4] from matched keyframe points [M, 3] / view pixels [M, 2] by PnP-RANSAC, or None."""
@@ -853,24 +851,22 @@ class Open3DTracker(Tracker):
         err = np.hypot(u - uv_c[:, 0], v - uv_c[:, 1])
         return int(np.sum(front & (err < self.config.pnp_reprojection_px)))
 
-    def _relocalise_candidates(self, view: _View, T_world_prev: np.ndarray) -> list[int]:
-        """Keyframe positions to try: the latest, the nearest to the last good pose, and those with the most ORB matches."""
-        import cv2
-
+    def _relocalise_candidates(self, view: _View, T_world_prev: np.ndarray) -> tuple[list[int], dict[int, tuple]]:
+        """Keyframe positions to try (the latest, the nearest to the last good pose, those with
+        the most ORB matches) and the ORB matches computed for the ranking, by position."""
         cfg = self.config
         latest = len(self._keyframes) - 1
         near = sorted(range(latest), key=lambda p: (float(np.linalg.norm(self._keyframes[p].T_world_camera[:3, 3] - T_world_prev[:3, 3])), -p))
-        desc_c = self._orb(view)[2]
+        matches: dict[int, tuple] = {}
         by_matches: list[int] = []
-        if len(desc_c) >= 8:
-            bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
-            counts = [(len(bf.match(d, desc_c)) if len(d := self._orb(kf.view)[2]) >= 8 else 0, p) for p, kf in enumerate(self._keyframes[:latest])]
-            by_matches = [p for _, p in sorted(counts, key=lambda c: (-c[0], -c[1]))]
+        if len(self._orb(view)[2]) >= 8:
+            matches = {p: self._orb_matches(view, kf) for p, kf in enumerate(self._keyframes[:latest])}
+            by_matches = sorted(matches, key=lambda p: (-matches[p][2], -p))
         out = [latest]
         for p in near[: cfg.relocalise_candidates] + by_matches[: cfg.relocalise_candidates]:
             if p not in out:
                 out.append(p)
-        return out
+        return out, matches
 
     def _relocalise(self, i: int, view: _View, T_world_prev: np.ndarray, T_world_pred: np.ndarray) -> tuple[int, _Registration, str] | None:
         """Register a frame that normal tracking could not place; the best verified registration or None.
@@ -884,9 +880,10 @@ class Open3DTracker(Tracker):
         """
         cfg = self.config
         best = None
-        for p in self._relocalise_candidates(view, T_world_prev):
+        candidates, ranked = self._relocalise_candidates(view, T_world_prev)
+        for p in candidates:
             kf = self._keyframes[p]
-            xyz_k, uv_c = self._orb_matches(view, kf)
+            xyz_k, uv_c, _ = ranked[p] if p in ranked else self._orb_matches(view, kf)
             if len(xyz_k) < cfg.pnp_min_inliers:
                 continue
             inits = [("pose prior", np.linalg.inv(kf.T_world_camera) @ T_world_pred)]

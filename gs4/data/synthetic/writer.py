@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gs4.data.classes import SCANNET20_PALETTE, UNLABELLED
+from gs4.data.frame import rgb_to_uint8
 from gs4.data.synthetic.spec import SyntheticSpec
 from gs4.errors import ConfigError, DataError
 
@@ -71,7 +72,7 @@ def write_scene(spec: SyntheticSpec, out_dir: str | Path) -> Path:
     for i in range(len(seq)):
         f = seq[i]
         ts = f"{f.timestamp:.6f}"
-        _write_png(tmp / "rgb" / f"{ts}.png", (np.clip(f.rgb, 0, 1)[..., ::-1] * 255.0 + 0.5).astype(np.uint8))
+        _write_png(tmp / "rgb" / f"{ts}.png", np.ascontiguousarray(rgb_to_uint8(f.rgb)[..., ::-1]))
         _write_png(tmp / "depth" / f"{ts}.png", np.clip(np.rint(f.depth * 5000.0), 0, 65535).astype(np.uint16))
         _write_png(tmp / "label" / f"{ts}.png", np.where((f.labels >= 0) & (f.labels < 255), f.labels, UNLABELLED).astype(np.uint8))
         rgb_lines.append(f"{ts} rgb/{ts}.png")
