@@ -17,21 +17,27 @@ The figures go to ``README.md`` in --out.
 
 from __future__ import annotations
 
-import argparse
-import multiprocessing as mp
 import os
-import shutil
-import tempfile
-import time
-from pathlib import Path
 
-import cv2
-import numpy as np
+# one thread per process, as gs4 synth's workers run (before numpy loads OpenBLAS)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from gs4.data import open_sequence
-from gs4.data.classes import SCANNET20_CLASSES, colorize_labels
-from gs4.data.synthetic import open_synthetic, write_dataset
+import argparse  # noqa: E402
+import multiprocessing as mp  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from gs4.data import open_sequence  # noqa: E402
+from gs4.data.classes import SCANNET20_CLASSES, colorize_labels  # noqa: E402
+from gs4.data.synthetic import open_synthetic, write_dataset  # noqa: E402
+
+cv2.setNumThreads(1)
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 

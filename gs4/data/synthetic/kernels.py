@@ -6,8 +6,25 @@ texture lookup, multi-light shading and the projector-shadow (IR shadow) scan.
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
+
+
+@nb.njit(cache=True, fastmath=True)
+def world_rays(cam_dirs, R, origin):
+    """Camera-frame ray directions [N, 3] -> world directions [N, 3] (R cam_dir) and Open3D rays [N, 6]."""
+    n = cam_dirs.shape[0]
+    dirs = np.empty((n, 3), np.float32)
+    rays = np.empty((n, 6), np.float32)
+    for i in range(n):
+        for a in range(3):
+            d = R[a, 0] * cam_dirs[i, 0] + R[a, 1] * cam_dirs[i, 1] + R[a, 2] * cam_dirs[i, 2]
+            dirs[i, a] = d
+            rays[i, a] = origin[a]
+            rays[i, 3 + a] = d
+    return dirs, rays
 
 
 @nb.njit(cache=True, fastmath=True)
@@ -101,6 +118,9 @@ def shade_pixels(hit, points, normals, albedo, mat, cam, light_pos, light_col, v
     """Linear radiance [N, 3]: hemispherical ambient + Lambert + Blinn-Phong per light + emission.
 
     light_pos / light_col [L, 3]; visible [L, N] uint8 (0 = in shadow of that light).
+    A highlight is skipped where (n . h)^shininess < 1e-3 (the test is on n . h against
+    1e-3^(1 / shininess), so most pixels need no power): it would add under 0.1 % of the
+    light's diffuse term.
     """
     n = hit.shape[0]
     nl = light_pos.shape[0]
@@ -123,6 +143,7 @@ def shade_pixels(hit, points, normals, albedo, mat, cam, light_pos, light_col, v
         sb = 0.0
         ks = specular[m]
         sh = shininess[m]
+        cut = 1e-3 ** (1.0 / sh) if ks > 0 else 2.0
         for k in range(nl):
             if visible[k, i] == 0:
                 continue
@@ -141,7 +162,7 @@ def shade_pixels(hit, points, normals, albedo, mat, cam, light_pos, light_col, v
                 hx, hy, hz = lx + vx, ly + vy, lz + vz
                 hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-9
                 ndh = (nx * hx + ny * hy + nz * hz) / hn
-                if ndh > 0:
+                if ndh > cut:
                     sp = ks * ndh**sh * w
                     sr += sp * light_col[k, 0]
                     sg += sp * light_col[k, 1]
@@ -151,6 +172,33 @@ def shade_pixels(hit, points, normals, albedo, mat, cam, light_pos, light_col, v
         rad[i, 1] = albedo[i, 1] * (ig + e) + sg
         rad[i, 2] = albedo[i, 2] * (ib + e) + sb
     return rad
+
+
+@nb.njit(cache=True, fastmath=True)
+def light_facing(hit, points, normals, light):
+    """[N] bool: the hit point's surface (points, normals [N, 3]) faces the light position [3]."""
+    n = hit.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        if hit[i]:
+            d = (light[0] - points[i, 0]) * normals[i, 0] + (light[1] - points[i, 1]) * normals[i, 1] + (light[2] - points[i, 2]) * normals[i, 2]
+            out[i] = d > 0
+    return out
+
+
+@nb.njit(cache=True, fastmath=True)
+def shadow_rays(points, normals, idx, light, eps):
+    """[len(idx), 6] float32 Open3D rays from points[idx] lifted eps along normals[idx] to the light [3].
+
+    The direction is unnormalised (light - point), so the light sits at t = 1.
+    """
+    out = np.empty((idx.shape[0], 6), np.float32)
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for a in range(3):
+            out[j, a] = points[i, a] + eps * normals[i, a]
+            out[j, 3 + a] = light[a] - points[i, a]
+    return out
 
 
 @nb.njit(cache=True)
@@ -255,4 +303,193 @@ def upsample_visibility(facing, depth, normals, coarse, height, width):
                         seen_dark = True
             if seen_lit != seen_dark:
                 out[i] = 1 if seen_lit else 0
+    return out
+
+
+# -- camera and depth-sensor kernels (gs4.data.synthetic.sensor draws the random numbers) --
+@nb.njit(cache=True, fastmath=True)
+def flow_streak(flow):
+    """[H, W] float32 streak length max(|du|, |dv|) of a flow [H, W, 2]."""
+    h, w = flow.shape[0], flow.shape[1]
+    out = np.empty((h, w), np.float32)
+    for r in range(h):
+        for c in range(w):
+            out[r, c] = max(abs(flow[r, c, 0]), abs(flow[r, c, 1]))
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _reflect(i, n):
+    """OpenCV's BORDER_REFLECT (fedcba|abcdef) for offsets of less than one image size."""
+    if i < 0:
+        i = -i - 1
+    if i >= n:
+        i = 2 * n - i - 1
+    return min(max(i, 0), n - 1)
+
+
+@nb.njit(cache=True, fastmath=True)
+def blur_along_flow(img, flow, taps):
+    """img [H, W, 3] float32 averaged over ``taps`` >= 2 bilinear samples at p - k * flow(p), k in [-1/2, 1/2].
+
+    The borders reflect (OpenCV's BORDER_REFLECT), like ``cv2.remap`` with that border.
+    """
+    h, w = img.shape[0], img.shape[1]
+    out = np.zeros((h, w, 3), np.float32)
+    inv = np.float32(1.0 / taps)
+    one = np.float32(1.0)
+    for r in range(h):
+        for c in range(w):
+            fu = flow[r, c, 0]
+            fv = flow[r, c, 1]
+            a0 = np.float32(0.0)
+            a1 = np.float32(0.0)
+            a2 = np.float32(0.0)
+            for t in range(taps):
+                k = np.float32(t / (taps - 1) - 0.5)
+                x = np.float32(c) - k * fu
+                y = np.float32(r) - k * fv
+                x0 = np.floor(x)
+                y0 = np.floor(y)
+                ax = x - x0
+                ay = y - y0
+                xi = int(x0)
+                yi = int(y0)
+                if 0 <= xi and xi + 1 < w:
+                    xa, xb = xi, xi + 1
+                else:
+                    xa, xb = _reflect(xi, w), _reflect(xi + 1, w)
+                if 0 <= yi and yi + 1 < h:
+                    ya, yb = yi, yi + 1
+                else:
+                    ya, yb = _reflect(yi, h), _reflect(yi + 1, h)
+                w00 = (one - ax) * (one - ay)
+                w01 = ax * (one - ay)
+                w10 = (one - ax) * ay
+                w11 = ax * ay
+                a0 += w00 * img[ya, xa, 0] + w01 * img[ya, xb, 0] + w10 * img[yb, xa, 0] + w11 * img[yb, xb, 0]
+                a1 += w00 * img[ya, xa, 1] + w01 * img[ya, xb, 1] + w10 * img[yb, xa, 1] + w11 * img[yb, xb, 1]
+                a2 += w00 * img[ya, xa, 2] + w01 * img[ya, xb, 2] + w10 * img[yb, xa, 2] + w11 * img[yb, xb, 2]
+            out[r, c, 0] = a0 * inv
+            out[r, c, 1] = a1 * inv
+            out[r, c, 2] = a2 * inv
+    return out
+
+
+@nb.njit(cache=True, fastmath=True)
+def noise_and_shoulder(x, normal, shot, read2, add_noise):
+    """Shot + read noise (when add_noise) and the soft shoulder of the display curve.
+
+    x [H, W, 3] float32 linear, normal [H, W, 3] float32 standard-normal draws; the noise
+    variance is shot * x + read2. Returns y = x (1 + x / 6.25) / (1 + x) of the noisy x
+    (negative values clipped to 0), clipped to [0, 1]; the gamma stays in numpy, whose
+    vectorised power is several times faster than a scalar loop here.
+    """
+    h, w, nc = x.shape
+    out = np.empty((h, w, nc), np.float32)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    for r in range(h):
+        for c in range(w):
+            for ch in range(nc):
+                v = x[r, c, ch]
+                if add_noise:
+                    v += np.sqrt(shot * max(v, zero) + read2) * normal[r, c, ch]
+                v = max(v, zero)
+                y = v * (one + v * np.float32(1 / 6.25)) / (one + v)
+                out[r, c, ch] = min(max(y, zero), one)
+    return out
+
+
+@nb.njit(cache=True)
+def depth_edges(depth):
+    """[H, W] bool: both pixels of every vertical or horizontal neighbour pair whose depths
+    [H, W] differ by more than 3 cm + 4 % of the nearer one."""
+    h, w = depth.shape
+    edge = np.zeros((h, w), np.bool_)
+    for r in range(h):
+        for c in range(w):
+            a = np.float64(depth[r, c])
+            if r + 1 < h:
+                b = np.float64(depth[r + 1, c])
+                if abs(b - a) > 0.03 + 0.04 * min(a, b):
+                    edge[r, c] = True
+                    edge[r + 1, c] = True
+            if c + 1 < w:
+                b = np.float64(depth[r, c + 1])
+                if abs(b - a) > 0.03 + 0.04 * min(a, b):
+                    edge[r, c] = True
+                    edge[r, c + 1] = True
+    return edge
+
+
+@nb.njit(cache=True, fastmath=True)
+def kinect_from_draws(
+    depth, cos, albedo_lum, ir_dark, glass, ir_shadow, edge,
+    jitter, n_disp, coarse, u_graze, u_edge, patchy, u_glass, blob,
+    jitter_sigma, fb, sigma_disp, z_min, z_max, c0, c1, edge_drop, dark_level, blob_threshold,
+):
+    """The Kinect-like depth of ``gs4.data.synthetic.sensor.kinect_depth`` from its random draws.
+
+    depth, cos, albedo_lum, ir_dark [H, W]; glass, ir_shadow, edge [H, W] bool; jitter
+    [2, H, W] standard normal (pattern jitter, rounded to whole pixels after scaling by
+    jitter_sigma); n_disp, coarse [H, W] white and smooth disparity noise; u_graze, u_edge,
+    u_glass [H, W] uniform; patchy, blob [H, W] smooth fields already divided by their std.
+    Returns [H, W] float32 metres, 0 = missing.
+    """
+    h, w = depth.shape
+    zn = np.zeros((h, w), np.float64)
+    keep = np.zeros((h, w), np.bool_)
+    span = max(c0 - c1, 1e-6)
+    for r in range(h):
+        for c in range(w):
+            rr = min(max(r + int(np.rint(jitter[0, r, c] * jitter_sigma)), 0), h - 1)
+            cc = min(max(c + int(np.rint(jitter[1, r, c] * jitter_sigma)), 0), w - 1)
+            z = np.float64(depth[rr, cc])
+            if z <= 0:
+                continue
+            disp = fb / max(z, 1e-6) + sigma_disp * (0.8 * n_disp[r, c] + 0.6 * coarse[r, c])
+            disp = np.rint(disp * 8.0) / 8.0
+            if disp <= 0:
+                continue
+            v = fb / max(disp, 1e-6)
+            zn[r, c] = v
+            if v < z_min or v > z_max:
+                continue
+            if u_graze[r, c] < min(max((c0 - cos[r, c]) / span, 0.0), 1.0):
+                continue
+            if edge[r, c] and u_edge[r, c] < edge_drop:
+                continue
+            keep[r, c] = True
+    out = np.zeros((h, w), np.float32)
+    sqrt_half = np.sqrt(0.5)
+    for r in range(h):
+        for c in range(w):
+            if not keep[r, c]:
+                continue
+            v = zn[r, c]
+            if edge[r, c] and u_edge[r, c] < edge_drop + 0.15:  # a flying pixel: the mean of its kept 3x3 neighbours
+                s = 0.0
+                n = 0
+                for dr in range(-1, 2):
+                    for dc in range(-1, 2):
+                        r2 = abs(r + dr)  # BORDER_REFLECT_101, as cv2.blur
+                        c2 = abs(c + dc)
+                        if r2 >= h:
+                            r2 = 2 * h - 2 - r2
+                        if c2 >= w:
+                            c2 = 2 * w - 2 - c2
+                        if keep[r2, c2]:
+                            s += zn[r2, c2]
+                            n += 1
+                if n > 0:
+                    v = s / n
+            p_dark = min(max((dark_level - albedo_lum[r, c]) / dark_level, 0.0), 1.0) * 0.3 + ir_dark[r, c] * min(max(1.2 - cos[r, c], 0.0), 1.0)
+            if 0.5 * math.erfc(-patchy[r, c] * sqrt_half) < p_dark:  # the normal CDF of the field
+                continue
+            if glass[r, c] and u_glass[r, c] < 0.95:
+                continue
+            if ir_shadow[r, c] or blob[r, c] >= blob_threshold:
+                continue
+            out[r, c] = v
     return out

@@ -73,12 +73,11 @@ class MaterialLibrary:
 
     def finalize(self) -> None:
         """Build the mip pyramids (linear albedo) once all materials are added."""
-        base = np.stack(self.textures) ** 2.2  # sRGB-ish -> linear
-        self.levels = [base.astype(np.float32)]
+        base = np.stack(self.textures)
+        self.levels = [np.power(base, np.float32(2.2), out=base)]  # sRGB-ish -> linear
         for _ in range(1, MIP_LEVELS):
-            prev = self.levels[-1]
-            m, s = prev.shape[0], prev.shape[1] // 2
-            self.levels.append(prev.reshape(m, s, 2, s, 2, 3).mean(axis=(2, 4)).astype(np.float32))
+            p = self.levels[-1]  # the 2x2 box mean, as four strided slices (a strided .mean is several times slower)
+            self.levels.append(((p[:, 0::2, 0::2] + p[:, 1::2, 0::2]) + (p[:, 0::2, 1::2] + p[:, 1::2, 1::2])) * np.float32(0.25))
 
     @property
     def tile_sizes(self) -> np.ndarray:

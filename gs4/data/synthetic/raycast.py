@@ -86,18 +86,20 @@ class Renderer:
         """[N] bool: is anything between origins [N, 3] and origins + vectors [N, 3]?"""
         if len(origins) == 0:
             return np.zeros(0, dtype=bool)
-        rays = o3d.core.Tensor(np.concatenate([origins, vectors], 1).astype(np.float32))
-        return self.rc.test_occlusions(rays, tnear=0.0, tfar=0.999, nthreads=self.threads).numpy().astype(bool)
+        return self._occluded_rays(np.concatenate([origins, vectors], 1).astype(np.float32))
+
+    def _occluded_rays(self, rays: np.ndarray) -> np.ndarray:
+        """[N] bool for Open3D rays [N, 6] float32 (origin, vector): is anything within 0.999 of the vector?"""
+        if len(rays) == 0:
+            return np.zeros(0, dtype=bool)
+        return self.rc.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=0.999, nthreads=self.threads).numpy().astype(bool)
 
     def cast(self, T_world_camera: np.ndarray, K: np.ndarray, width: int, height: int) -> Hits:
         """Primary rays of a pinhole camera; T_world_camera [4, 4], K [3, 3]."""
         assert T_world_camera.shape == (4, 4) and K.shape == (3, 3)
         R = T_world_camera[:3, :3].astype(np.float32)
         o = T_world_camera[:3, 3].astype(np.float32)
-        dirs = self._cam_dirs(K, width, height) @ R.T  # [N, 3]
-        rays = np.empty((len(dirs), 6), dtype=np.float32)
-        rays[:, :3] = o
-        rays[:, 3:] = dirs
+        dirs, rays = kn.world_rays(self._cam_dirs(K, width, height), R, o)  # [N, 3], [N, 6]
         out = self.rc.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
         hit, depth, points, normals, cos, face, labels = kn.decode_hits(
             out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy(), dirs, o, self.face_class, UNLABELLED
@@ -117,19 +119,17 @@ class Renderer:
         they disagree (shadow edges) or none is on its surface (object edges).
         """
         n = len(hits.hit)
-        L = light_pos[None, :].astype(np.float32) - hits.points
-        facing = hits.hit & (np.einsum("ij,ij->i", L, hits.normals) > 0)
+        light = light_pos.astype(np.float32)
+        facing = kn.light_facing(hits.hit, hits.points, hits.normals, light)
         coarse = np.full(n, -1, dtype=np.int8)
         grid = np.zeros((height, width), dtype=bool)
         grid[::2, ::2] = True
         first = np.flatnonzero(facing & grid.ravel())
-        occ = self.occluded(hits.points[first] + SHADOW_EPS * hits.normals[first], L[first])
-        coarse[first] = np.where(occ, 0, 1)
+        coarse[first] = np.where(self._occluded_rays(kn.shadow_rays(hits.points, hits.normals, first, light, SHADOW_EPS)), 0, 1)
         vis = kn.upsample_visibility(facing, hits.depth, hits.normals, coarse, height, width)
         rest = np.flatnonzero(vis < 0)
         if len(rest):
-            occ = self.occluded(hits.points[rest] + SHADOW_EPS * hits.normals[rest], L[rest])
-            vis[rest] = np.where(occ, 0, 1)
+            vis[rest] = np.where(self._occluded_rays(kn.shadow_rays(hits.points, hits.normals, rest, light, SHADOW_EPS)), 0, 1)
         vis[~facing] = 0
         return vis.astype(np.uint8)
 

@@ -21,7 +21,9 @@ from functools import lru_cache
 import cv2
 import numpy as np
 from scipy import ndimage
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtri
+
+from gs4.data.synthetic import kernels as kn
 
 #: Kinect v1: focal length (px at 640 wide) x baseline (m) in disparity = FB / z.
 KINECT_FOCAL_BASELINE = 580.0 * 0.075
@@ -91,16 +93,11 @@ def _radius2(h: int, w: int) -> np.ndarray:
     return (((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)).astype(np.float32)
 
 
-@lru_cache(maxsize=8)
-def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    return v, u
-
-
 def tone_map(x: np.ndarray) -> np.ndarray:
-    """Linear exposure-scaled radiance -> display values in [0, 1] (soft shoulder, gamma 2.2)."""
-    y = x * (1.0 + x * np.float32(1 / 6.25)) / (1.0 + x)
-    return np.clip(y, 0.0, 1.0) ** np.float32(1.0 / 2.2)
+    """Linear exposure-scaled radiance [H, W, 3] -> display values in [0, 1] (soft shoulder, gamma 2.2)."""
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    y = kn.noise_and_shoulder(x, x, np.float32(0.0), np.float32(0.0), False)
+    return np.power(y, np.float32(1.0 / 2.2), out=y)
 
 
 def exposure_gain(radiance: np.ndarray, cam: CameraModel, drift: float, auto: bool) -> float:
@@ -114,24 +111,20 @@ def exposure_gain(radiance: np.ndarray, cam: CameraModel, drift: float, auto: bo
 
 
 def motion_blur(img: np.ndarray, flow: np.ndarray, taps: int | None = None) -> np.ndarray:
-    """Average img [H, W, C] along per-pixel flow [H, W, 2] (the motion during the exposure).
+    """Average img [H, W, 3] float32 along per-pixel flow [H, W, 2] (the motion during the exposure).
 
     taps defaults to about one sample per pixel of the longest (90th percentile) streak, 2..5;
     streaks under half a pixel leave the image as it is.
     """
+    assert img.ndim == 3 and img.shape[2] == 3 and flow.shape == img.shape[:2] + (2,), (img.shape, flow.shape)
+    flow = np.ascontiguousarray(flow, dtype=np.float32)
     if taps is None:
-        streak = float(np.percentile(np.abs(flow).max(axis=2), 90))
+        streak = float(np.percentile(kn.flow_streak(flow), 90))
         if streak < 0.5:
             return img
         taps = int(np.clip(np.ceil(streak) + 1, 2, 5))
-    h, w = img.shape[:2]
-    v, u = _grid(h, w)
-    acc = np.zeros_like(img)
-    for k in np.linspace(-0.5, 0.5, taps).tolist():
-        mx = (u - k * flow[..., 0]).astype(np.float32)
-        my = (v - k * flow[..., 1]).astype(np.float32)
-        acc += cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    return acc / taps
+    assert taps >= 2, taps
+    return kn.blur_along_flow(np.ascontiguousarray(img, dtype=np.float32), flow, int(taps))
 
 
 def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator, *, drift: float, exposure: bool, noise: bool, jpeg: bool, flow: np.ndarray | None) -> np.ndarray:
@@ -142,10 +135,10 @@ def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator,
         x *= (1.0 - np.float32(cam.vignette) * _radius2(h, w))[..., None] * np.asarray(cam.wb, dtype=np.float32)
     if flow is not None:
         x = motion_blur(x, flow)
-    if noise:
-        sigma = np.sqrt(np.float32(cam.shot) * np.maximum(x, 0.0) + np.float32(cam.read**2))
-        x += sigma * rng.standard_normal(x.shape, dtype=np.float32)
-    out = tone_map(np.maximum(x, 0.0)).astype(np.float32)
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    normal = rng.standard_normal(x.shape, dtype=np.float32) if noise else x
+    out = kn.noise_and_shoulder(x, normal, np.float32(cam.shot), np.float32(cam.read**2), bool(noise))
+    np.power(out, np.float32(1.0 / 2.2), out=out)  # the display gamma (see tone_map)
     if jpeg:
         bgr = (out[..., ::-1] * 255.0 + 0.5).astype(np.uint8)
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cam.jpeg_quality])
@@ -172,58 +165,27 @@ def kinect_depth(
     """
     h, w = depth.shape
     s = w / 640.0
-    z = depth.astype(np.float64)
-    valid = z > 0
-    # lateral jitter of the projected pattern: sample the depth a fraction of a pixel off
-    jit = np.rint(rng.standard_normal((2, h, w), dtype=np.float32) * np.float32(model.sigma_lateral * s)).astype(np.int64)
-    vv, uu = _grid(h, w)
-    z = z[np.clip(vv.astype(np.int64) + jit[0], 0, h - 1), np.clip(uu.astype(np.int64) + jit[1], 0, w - 1)]
-    valid = z > 0
-    # disparity noise (white + a coarse correlated part) and 1/8 px quantisation
-    fb = KINECT_FOCAL_BASELINE
-    disp = np.where(valid, fb / np.maximum(z, 1e-6), 0.0)
+    # the random draws, in the order the numpy model of tests/data/sensor_reference.py makes them
+    jitter = rng.standard_normal((2, h, w), dtype=np.float32)  # lateral jitter of the projected pattern
     coarse = cv2.resize(rng.standard_normal((max(2, h // 12), max(2, w // 12))).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    disp = disp + model.sigma_disp * (0.8 * rng.standard_normal((h, w), dtype=np.float32) + 0.6 * coarse)
-    disp = np.round(disp * 8.0) / 8.0
-    zn = np.where(valid & (disp > 0), fb / np.maximum(disp, 1e-6), 0.0)
-    keep = valid & (zn >= model.z_min) & (zn <= model.z_max)
-    # grazing angles
-    c0 = np.cos(np.deg2rad(model.grazing_deg))
-    c1 = np.cos(np.deg2rad(min(model.grazing_deg + 10.0, 89.0)))
-    p_graze = np.clip((c0 - cos) / max(c0 - c1, 1e-6), 0.0, 1.0)
-    keep &= rng.random((h, w), dtype=np.float32) >= p_graze
-    # depth edges: missing (mostly) or a mixed "flying" value
-    zc = depth.astype(np.float64)
-    edge = np.zeros((h, w), dtype=bool)
-    for ax in (0, 1):
-        dz = np.abs(np.diff(zc, axis=ax))
-        thr = 0.03 + 0.04 * np.minimum(zc.take(range(zc.shape[ax] - 1), axis=ax), zc.take(range(1, zc.shape[ax]), axis=ax))
-        e = dz > thr
-        if ax == 0:
-            edge[:-1] |= e
-            edge[1:] |= e
-        else:
-            edge[:, :-1] |= e
-            edge[:, 1:] |= e
+    n_disp = rng.standard_normal((h, w), dtype=np.float32)  # white disparity noise (+ the coarse, correlated part)
+    u_graze = rng.random((h, w), dtype=np.float32)  # missing at grazing angles
+    edge = kn.depth_edges(np.ascontiguousarray(depth, dtype=np.float32))  # depth edges: missing (mostly) or "flying"
     if s > 0.75:
         edge = ndimage.binary_dilation(edge, iterations=1) & (rng.random((h, w), dtype=np.float32) < 0.6) | edge
-    r = rng.random((h, w), dtype=np.float32)
-    keep &= ~(edge & (r < model.edge_drop))
-    flying = edge & (r >= model.edge_drop) & (r < model.edge_drop + 0.15)
-    if flying.any():
-        blurred = cv2.blur(np.where(keep, zn, 0.0).astype(np.float32), (3, 3))
-        wsum = cv2.blur(keep.astype(np.float32), (3, 3))
-        zn = np.where(flying & (wsum > 0), blurred / np.maximum(wsum, 1e-6), zn)
+    u_edge = rng.random((h, w), dtype=np.float32)
     # weak IR returns on dark / shiny surfaces, in patches (a smooth uniform random field)
     patchy = cv2.resize(rng.standard_normal((max(2, h // 8), max(2, w // 8))).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    patchy = ndtr(patchy / max(float(patchy.std()), 1e-6))
-    p_dark = np.clip((model.dark_level - albedo_lum) / model.dark_level, 0.0, 1.0) * 0.3 + ir_dark * np.clip(1.2 - cos, 0.0, 1.0)
-    keep &= patchy >= p_dark
-    keep &= ~(glass & (rng.random((h, w), dtype=np.float32) < 0.95))
-    keep &= ~ir_shadow
+    patchy /= max(float(patchy.std()), 1e-6)
+    u_glass = rng.random((h, w), dtype=np.float32)
     # small random holes: blobs of a smooth random field above a threshold
-    coarse_h, coarse_w = max(2, h // 5), max(2, w // 5)
-    blob = cv2.resize(rng.standard_normal((coarse_h, coarse_w)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    blob = cv2.resize(rng.standard_normal((max(2, h // 5), max(2, w // 5))).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
     blob /= max(float(blob.std()), 1e-6)
-    keep &= blob < ndtri(1.0 - model.hole_rate)
-    return np.where(keep, zn, 0.0).astype(np.float32)
+    f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+    return kn.kinect_from_draws(
+        f32(depth), f32(cos), f32(albedo_lum), f32(ir_dark), np.ascontiguousarray(glass, dtype=bool), np.ascontiguousarray(ir_shadow, dtype=bool), edge,
+        jitter, n_disp, coarse, u_graze, u_edge, patchy, u_glass, blob,
+        np.float32(model.sigma_lateral * s), KINECT_FOCAL_BASELINE, model.sigma_disp, model.z_min, model.z_max,
+        float(np.cos(np.deg2rad(model.grazing_deg))), float(np.cos(np.deg2rad(min(model.grazing_deg + 10.0, 89.0)))),
+        model.edge_drop, model.dark_level, float(ndtri(1.0 - model.hole_rate)),
+    )

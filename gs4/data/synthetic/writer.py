@@ -28,15 +28,20 @@ from gs4.data.frame import rgb_to_uint8
 from gs4.data.synthetic.spec import SyntheticSpec
 from gs4.errors import ConfigError, DataError
 
-_PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+# zlib level 1 with one fixed PNG row filter instead of libpng's per-row adaptive choice:
+# colour with "sub" (6 ms a 320x240 frame here against 10 ms, the same size), depth with
+# none (3 ms against 7 ms, and 25 % smaller, since its 16-bit noise defeats the filters)
+_PNG_RGB = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+_PNG_DEPTH = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+_PNG_LABEL = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 
 def scene_dirname(seed: int) -> str:
     return f"scene_{seed:07d}"
 
 
-def _write_png(path: Path, img: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), img, _PNG):
+def _write_png(path: Path, img: np.ndarray, params: list[int]) -> None:
+    if not cv2.imwrite(str(path), img, params):
         raise DataError(f"{path}: could not write the image (is the folder writable?)")
 
 
@@ -72,9 +77,9 @@ def write_scene(spec: SyntheticSpec, out_dir: str | Path) -> Path:
     for i in range(len(seq)):
         f = seq[i]
         ts = f"{f.timestamp:.6f}"
-        _write_png(tmp / "rgb" / f"{ts}.png", np.ascontiguousarray(rgb_to_uint8(f.rgb)[..., ::-1]))
-        _write_png(tmp / "depth" / f"{ts}.png", np.clip(np.rint(f.depth * 5000.0), 0, 65535).astype(np.uint16))
-        _write_png(tmp / "label" / f"{ts}.png", np.where((f.labels >= 0) & (f.labels < 255), f.labels, UNLABELLED).astype(np.uint8))
+        _write_png(tmp / "rgb" / f"{ts}.png", np.ascontiguousarray(rgb_to_uint8(f.rgb)[..., ::-1]), _PNG_RGB)
+        _write_png(tmp / "depth" / f"{ts}.png", np.clip(np.rint(f.depth * 5000.0), 0, 65535).astype(np.uint16), _PNG_DEPTH)
+        _write_png(tmp / "label" / f"{ts}.png", np.where((f.labels >= 0) & (f.labels < 255), f.labels, UNLABELLED).astype(np.uint8), _PNG_LABEL)
         rgb_lines.append(f"{ts} rgb/{ts}.png")
         depth_lines.append(f"{ts} depth/{ts}.png")
         T = f.T_world_camera
@@ -99,6 +104,16 @@ def write_scene(spec: SyntheticSpec, out_dir: str | Path) -> Path:
         else:
             raise
     return final
+
+
+# Every worker renders on one thread. Without these limits each worker's OpenBLAS and
+# OpenCV start a thread per core that mostly spins: with 2 workers on 2 cores the CPU
+# time per frame measured 2.6x the single-threaded figure (0.31 s against 0.12 s).
+_ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _init_worker() -> None:
+    cv2.setNumThreads(1)
 
 
 def _write_one(args: tuple[SyntheticSpec, str]) -> tuple[int, str, float]:
@@ -164,7 +179,17 @@ def write_dataset(
             report(seed, secs)
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(todo)), maxtasksperchild=8) as pool:
-            for seed, _, secs in pool.imap_unordered(_write_one, todo):
-                report(seed, secs)
+        # spawned workers read the thread limits from the environment when they import numpy
+        saved = {k: os.environ.get(k) for k in _ONE_THREAD_ENV}
+        os.environ.update(_ONE_THREAD_ENV)
+        try:
+            with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, maxtasksperchild=50) as pool:
+                for seed, _, secs in pool.imap_unordered(_write_one, todo):
+                    report(seed, secs)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     return [out_dir / scene_dirname(s.seed) for s in specs]
