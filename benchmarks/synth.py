@@ -264,7 +264,7 @@ def main() -> None:
     ap.add_argument("--parts", default=",".join(PARTS), help="comma list of " + ", ".join(PARTS))
     ap.add_argument("--freq-scenes", type=int, default=200)
     ap.add_argument("--speed-scenes", type=int, default=3)
-    ap.add_argument("--write-scenes", type=int, default=4)
+    ap.add_argument("--write-scenes", type=int, default=16, help="scenes written end to end (200 measures the target directly, about 28 min)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--depth-scenes", type=int, default=10)
     ap.add_argument("--out", default=str(ROOT / "docs" / "synthetic"))
