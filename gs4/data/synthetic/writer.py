@@ -107,8 +107,8 @@ def write_scene(spec: SyntheticSpec, out_dir: str | Path) -> Path:
 
 
 # Every worker renders on one thread. Without these limits each worker's OpenBLAS and
-# OpenCV start a thread per core that mostly spins: with 2 workers on 2 cores the CPU
-# time per frame measured 2.6x the single-threaded figure (0.31 s against 0.12 s).
+# OpenCV start a thread per core that mostly spins: one process rendering 320x240 frames
+# used 0.31 s of CPU per frame with the default pools against 0.12 s on one thread.
 _ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
