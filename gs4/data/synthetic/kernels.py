@@ -1,7 +1,10 @@
 """Per-pixel numba kernels of the synthetic renderer (one thread each; workers parallelise).
 
-They replace chains of whole-image numpy temporaries: hit decoding, mip-mapped bilinear
-texture lookup, multi-light shading and the projector-shadow (IR shadow) scan.
+They replace chains of whole-image numpy temporaries: camera and shadow rays, hit
+decoding, mip-mapped bilinear texture lookup, multi-light shading, the projector-shadow
+(IR shadow) scan and the camera / depth-sensor models (motion blur, noise and tone curve,
+the Kinect depth model from its random draws; ``tests/data/sensor_reference.py`` keeps
+the numpy versions they are tested against).
 """
 
 from __future__ import annotations
