@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.special import ndtr, ndtri
 
-from gs4.data.synthetic.sensor import KINECT_FOCAL_BASELINE, CameraModel, DepthModel, _radius2, exposure_gain
+from gs4.data.synthetic.sensor import KINECT_FOCAL_BASELINE, CameraModel, DepthModel, expose, jpeg_round_trip
 
 
 def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -48,11 +48,11 @@ def motion_blur_reference(img: np.ndarray, flow: np.ndarray, taps: int | None = 
 
 
 def finish_rgb_reference(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator, *, drift: float, exposure: bool, noise: bool, jpeg: bool, flow: np.ndarray | None) -> np.ndarray:
-    """Linear radiance [H, W, 3] -> the camera's 8-bit-like RGB [H, W, 3] float32 in [0, 1]."""
-    h, w = radiance.shape[:2]
-    x = (radiance * np.float32(exposure_gain(radiance, cam, drift, exposure))).astype(np.float32)
-    if exposure:
-        x *= (1.0 - np.float32(cam.vignette) * _radius2(h, w))[..., None] * np.asarray(cam.wb, dtype=np.float32)
+    """Linear radiance [H, W, 3] -> the camera's 8-bit-like RGB [H, W, 3] float32 in [0, 1].
+
+    Exposure and JPEG are the product's own steps; blur, noise and the tone curve are the numpy versions.
+    """
+    x = expose(radiance, cam, drift, exposure)
     if flow is not None:
         x = motion_blur_reference(x, flow)
     if noise:
@@ -60,10 +60,7 @@ def finish_rgb_reference(radiance: np.ndarray, cam: CameraModel, rng: np.random.
         x += sigma * rng.standard_normal(x.shape, dtype=np.float32)
     out = tone_map_reference(np.maximum(x, 0.0)).astype(np.float32)
     if jpeg:
-        bgr = (out[..., ::-1] * 255.0 + 0.5).astype(np.uint8)
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cam.jpeg_quality])
-        if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
+        out = jpeg_round_trip(out, cam.jpeg_quality)
     return np.ascontiguousarray(out, dtype=np.float32)
 
 

@@ -84,8 +84,6 @@ class Renderer:
 
     def occluded(self, origins: np.ndarray, vectors: np.ndarray) -> np.ndarray:
         """[N] bool: is anything between origins [N, 3] and origins + vectors [N, 3]?"""
-        if len(origins) == 0:
-            return np.zeros(0, dtype=bool)
         return self._occluded_rays(np.concatenate([origins, vectors], 1).astype(np.float32))
 
     def _occluded_rays(self, rays: np.ndarray) -> np.ndarray:

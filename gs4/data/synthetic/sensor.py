@@ -127,12 +127,28 @@ def motion_blur(img: np.ndarray, flow: np.ndarray, taps: int | None = None) -> n
     return kn.blur_along_flow(np.ascontiguousarray(img, dtype=np.float32), flow, int(taps))
 
 
-def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator, *, drift: float, exposure: bool, noise: bool, jpeg: bool, flow: np.ndarray | None) -> np.ndarray:
-    """Linear radiance [H, W, 3] -> the camera's 8-bit-like RGB [H, W, 3] float32 in [0, 1]."""
+def expose(radiance: np.ndarray, cam: CameraModel, drift: float, exposure: bool) -> np.ndarray:
+    """Linear radiance [H, W, 3] -> exposure-scaled float32 [H, W, 3]; with ``exposure`` also
+    vignetting and the white-balance error."""
     h, w = radiance.shape[:2]
     x = (radiance * np.float32(exposure_gain(radiance, cam, drift, exposure))).astype(np.float32)
     if exposure:
         x *= (1.0 - np.float32(cam.vignette) * _radius2(h, w))[..., None] * np.asarray(cam.wb, dtype=np.float32)
+    return x
+
+
+def jpeg_round_trip(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """Display RGB [H, W, 3] in [0, 1] through JPEG at ``quality`` and back, float32 (unchanged if encoding fails)."""
+    bgr = (rgb[..., ::-1] * 255.0 + 0.5).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        return rgb
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
+
+
+def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator, *, drift: float, exposure: bool, noise: bool, jpeg: bool, flow: np.ndarray | None) -> np.ndarray:
+    """Linear radiance [H, W, 3] -> the camera's 8-bit-like RGB [H, W, 3] float32 in [0, 1]."""
+    x = expose(radiance, cam, drift, exposure)
     if flow is not None:
         x = motion_blur(x, flow)
     x = np.ascontiguousarray(x, dtype=np.float32)
@@ -140,10 +156,7 @@ def finish_rgb(radiance: np.ndarray, cam: CameraModel, rng: np.random.Generator,
     out = kn.noise_and_shoulder(x, normal, np.float32(cam.shot), np.float32(cam.read**2), bool(noise))
     np.power(out, np.float32(1.0 / 2.2), out=out)  # the display gamma (see tone_map)
     if jpeg:
-        bgr = (out[..., ::-1] * 255.0 + 0.5).astype(np.uint8)
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cam.jpeg_quality])
-        if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
+        out = jpeg_round_trip(out, cam.jpeg_quality)
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
