@@ -14,7 +14,10 @@ budget); the stride-32 level is then one fresh MBConv-style block.
 Depth path: its own small stem (normalised depth + validity mask, two stride-2
 convolutions) whose last convolution is zero-initialised and added to the RGB path's
 stride-4 features (the output of the first stage), so that the pretrained RGB path is
-unchanged at the start of training. With ``freeze_stem`` the pretrained stem and stride-4
+unchanged at the start of training. With ``depth_geometry`` the stem also reads what the
+depth says about the scene's layout in the camera frame, the cues of HHA-style RGB-D
+segmentation without a gravity estimate: each pixel's height below the camera
+Y = (v - cy) z / fy and its surface normal from the back-projected depth (it needs K). With ``freeze_stem`` the pretrained stem and stride-4
 blocks take no gradient and run without autograd.
 
 Inputs must have H and W divisible by 32 (the predictor pads).
@@ -57,6 +60,9 @@ class BackboneConfig:
     #: stages are 2..4, so the default skips the stride-4 decoder (unused, and 15 % of the
     #: decoder's time); 1 builds it too.
     decoder_min_level: int = 2
+    #: Give the depth stem the camera-frame height Y and the surface normal of every pixel
+    #: (4 more input channels, computed from depth and K) besides depth and validity.
+    depth_geometry: bool = False
 
 
 def _import_efficientnet():
@@ -193,7 +199,7 @@ class RGBDBackbone(nn.Module):
                 enc_channels.append(config.extra_channels)
         self.enc_channels = tuple(enc_channels)
         self.depth_stem = nn.Sequential(
-            nn.Conv2d(2, 16, 3, 2, 1, bias=False), nn.BatchNorm2d(16), nn.ReLU6(inplace=True),
+            nn.Conv2d(self.depth_channels, 16, 3, 2, 1, bias=False), nn.BatchNorm2d(16), nn.ReLU6(inplace=True),
             nn.Conv2d(16, 32, 3, 2, 1, bias=False), nn.BatchNorm2d(32), nn.ReLU6(inplace=True), nn.Conv2d(32, enc_channels[0], 1),
         )
         nn.init.zeros_(self.depth_stem[-1].weight)
@@ -209,6 +215,11 @@ class RGBDBackbone(nn.Module):
         levels = range(self.min_level - 1, 4)
         self.lateral = nn.ModuleDict({str(i): nn.Conv2d(enc_channels[i], d, 1) for i in levels})
         self.smooth = nn.ModuleDict({str(i): _SepConv(d) for i in levels})
+
+    @property
+    def depth_channels(self) -> int:
+        """Input channels of the depth stem: depth and validity (+ height Y and normal with depth_geometry)."""
+        return 6 if self.config.depth_geometry else 2
 
     @staticmethod
     def _load_pretrained(net: nn.Module, path: Path) -> None:
@@ -230,23 +241,29 @@ class RGBDBackbone(nn.Module):
             )
         net.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
 
-    @staticmethod
-    def normalise_inputs(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalise_inputs(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """EfficientNet-Lite's input scaling ((255 x - 127) / 128) and the depth stem input.
 
-        rgb [B, 3, H, W] in [0, 1]; depth [B, 1, H, W] metres. Returns [B, 3, H, W], [B, 2, H, W].
+        rgb [B, 3, H, W] in [0, 1]; depth [B, 1, H, W] metres; K [B, 3, 3] (OpenCV; needed
+        with ``depth_geometry``). Returns [B, 3, H, W] and [B, depth_channels, H, W]:
+        depth / 3 - 1, validity (and Y / 2, normal xyz; 0 where depth is missing).
         """
         x = (rgb * 255.0 - 127.0) / 128.0
         valid = (depth > 0).to(depth.dtype)
         d = torch.where(depth > 0, depth / 3.0 - 1.0, torch.zeros_like(depth))
-        return x, torch.cat([d, valid], dim=1)
+        if not self.config.depth_geometry:
+            return x, torch.cat([d, valid], dim=1)
+        if K is None:
+            raise ValueError("backbone with depth_geometry needs the intrinsics K [B, 3, 3]")
+        points, normals = depth_points_normals(depth, K)
+        return x, torch.cat([d, valid, points[:, 1:2] * valid / 2.0, normals], dim=1)
 
-    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor | None = None) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         assert rgb.ndim == 4 and rgb.shape[1] == 3, rgb.shape
         assert depth.shape == (rgb.shape[0], 1) + tuple(rgb.shape[2:]), depth.shape
         h, w = rgb.shape[2:]
         assert h % 32 == 0 and w % 32 == 0, f"backbone input must be divisible by 32, got {h}x{w}"
-        x, d = self.normalise_inputs(rgb, depth)
+        x, d = self.normalise_inputs(rgb, depth, K)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
             y = self.stages[0](self.stem(x))
         y = y + self.depth_stem(d)
@@ -261,3 +278,35 @@ class RGBDBackbone(nn.Module):
             top = self.lateral[str(level)](enc[level]) + F.interpolate(top, size=enc[level].shape[2:], mode="nearest")
             dec[level] = self.smooth[str(level)](top)
         return enc, dec
+
+
+def depth_points_normals(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Camera-frame points and unit surface normals of a depth image.
+
+    depth [B, 1, H, W] metres (0 = missing); K [B, 3, 3] (OpenCV convention). Returns
+    points [B, 3, H, W] (x right, y down, z forward; 0 where depth is missing) and normals
+    [B, 3, H, W]: the normalised cross product of the central differences of the points
+    along v and u, oriented towards the camera; 0 where the pixel or one of its four
+    neighbours has no depth.
+    """
+    assert depth.ndim == 4 and depth.shape[1] == 1, depth.shape
+    B, _, H, W = depth.shape
+    assert K.shape == (B, 3, 3), K.shape
+    K = K.to(depth.dtype)
+    v, u = torch.meshgrid(torch.arange(H, device=depth.device, dtype=depth.dtype),
+                          torch.arange(W, device=depth.device, dtype=depth.dtype), indexing="ij")
+    fx, fy = K[:, 0, 0, None, None], K[:, 1, 1, None, None]
+    cx, cy = K[:, 0, 2, None, None], K[:, 1, 2, None, None]
+    z = depth[:, 0]
+    points = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], dim=1)  # [B, 3, H, W]
+    valid = z > 0
+    p = F.pad(points, (1, 1, 1, 1), mode="replicate")
+    ok = F.pad(valid[:, None].to(depth.dtype), (1, 1, 1, 1))[:, 0] > 0
+    du = p[:, :, 1:-1, 2:] - p[:, :, 1:-1, :-2]
+    dv = p[:, :, 2:, 1:-1] - p[:, :, :-2, 1:-1]
+    n = torch.stack([dv[:, 1] * du[:, 2] - dv[:, 2] * du[:, 1], dv[:, 2] * du[:, 0] - dv[:, 0] * du[:, 2],
+                     dv[:, 0] * du[:, 1] - dv[:, 1] * du[:, 0]], dim=1)  # dv x du
+    n = torch.where((n * points).sum(1, keepdim=True) > 0, -n, n)  # face the camera
+    n = n * (n * n).sum(1, keepdim=True).clamp_min(1e-24).rsqrt()  # (torch.norm over dim 1 of NCHW is ~10x slower)
+    neighbours = valid & ok[:, 1:-1, 2:] & ok[:, 1:-1, :-2] & ok[:, 2:, 1:-1] & ok[:, :-2, 1:-1]
+    return points * valid[:, None], n * neighbours[:, None]

@@ -132,16 +132,21 @@ class BaselinePredictor:
     """The non-learned baseline: one isotropic Gaussian per token (see the module docstring)."""
 
     def __init__(self, num_classes: int = 20, feature_dim: int = 64, radius_factor: float = 0.7, opacity: float = 0.9,
-                 device="cpu") -> None:
+                 device="cpu", subdivide: int = 1) -> None:
         self.num_classes = int(num_classes)
         self.feature_dim = int(feature_dim)
         self.radius_factor = float(radius_factor)
         self.opacity = float(opacity)
         self.device = torch.device(device)
+        #: Gaussians per token side (as the learned model's ``subdivide``): one Gaussian per
+        #: cell of stride S / subdivide, i.e. as many Gaussians as a subdividing model makes.
+        if subdivide not in (1, 2, 4):
+            raise ValueError(f"BaselinePredictor: subdivide must be 1, 2 or 4, got {subdivide!r}")
+        self.subdivide = int(subdivide)
 
     def predict(self, frame: Frame, stage: int = 2, T_world_camera: np.ndarray | torch.Tensor | None = None) -> Gaussians:
-        """Gaussians [N] of one frame in world coordinates (N = tokens with valid depth)."""
-        stride = stage_stride(stage)
+        """Gaussians [N] of one frame in world coordinates (N = tokens / cells with valid depth)."""
+        stride = stage_stride(stage) // self.subdivide
         rgb, depth, K, T = frame_tensors(frame, T_world_camera, self.device)
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         base = token_base(rgb, depth, stride)

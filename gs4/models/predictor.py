@@ -25,6 +25,7 @@ large part of the 80 ms budget of a 2-core CPU.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -73,6 +74,9 @@ class PredictorConfig:
     max_offset: float = 1.0
     #: Largest depth correction as a fraction of the token depth.
     max_depth_delta: float = 0.25
+    #: Gaussians per token side: each token of a stage decodes into subdivide x subdivide
+    #: Gaussians on its sub-cells (1 = one Gaussian per token, as in the paper).
+    subdivide: int = 1
 
     @property
     def num_classes(self) -> int:
@@ -85,7 +89,8 @@ class PredictionBatch:
 
     means [B, T, 3] world; log_scales [B, T, 3]; quats [B, T, 4] wxyz (normalised);
     opacity_logits [B, T]; colors [B, T, 3]; sem_logits [B, T, C]; features [B, T, F];
-    valid [B, T] bool (tokens with valid depth); grid (h, w); stride S.
+    valid [B, T] bool (tokens with valid depth); grid (h, w); stride S. With a
+    subdividing model the "tokens" here are the sub-cells: grid (g h, g w), stride S / g.
     """
 
     means: torch.Tensor
@@ -125,6 +130,8 @@ class Predictor(nn.Module):
         for s in config.stages:
             if s not in STAGES:
                 raise ConfigError(f"predictor.stages: {s} is not a prediction stage; allowed: {list(STAGES)}")
+        if config.subdivide not in (1, 2, 4):
+            raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected 1, 2 or 4 Gaussians per token side")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
@@ -135,10 +142,11 @@ class Predictor(nn.Module):
             {str(s): nn.Sequential(nn.Linear(self.backbone.enc_channels[s - 1] + dec, Fd), nn.LayerNorm(Fd)) for s in config.stages}
         )
         self.attention = LocalAttention2d(Fd, config.attn_layers, config.attn_heads, config.window)
-        self.geo_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, _GEO_DIM))
+        g2 = config.subdivide**2
+        self.geo_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, g2 * _GEO_DIM))
         nn.init.zeros_(self.geo_head[-1].weight)
         nn.init.zeros_(self.geo_head[-1].bias)
-        self.sem_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, config.num_classes))
+        self.sem_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, g2 * config.num_classes))
         self.fused = False
 
     @property
@@ -176,21 +184,25 @@ class Predictor(nn.Module):
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         K = K.to(rgb.dtype)
         T_world_camera = T_world_camera.to(rgb.dtype)
-        enc, dec = self.backbone(rgb, depth)
+        enc, dec = self.backbone(rgb, depth, K)
         out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera) for s in stages}
         return out[stage] if isinstance(stage, int) else out
 
     def _decode(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor,
                 K: torch.Tensor, T_world_camera: torch.Tensor) -> PredictionBatch:
         cfg = self.config
-        stride = stage_stride(stage)
+        g = cfg.subdivide
+        token_stride = stage_stride(stage)
+        stride = token_stride // g  # the Gaussians' cell size in pixels
+        coarse_valid = token_base(rgb, depth, token_stride).valid if g > 1 else None
         base = token_base(rgb, depth, stride)
-        B, h, w = base.depth.shape
-        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
+        B, h, w = base.depth.shape  # the Gaussian grid: g x the token grid
+        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h/g, w/g, Ce + D]
         x = self.token_proj[str(stage)](tokens)
-        x = self.attention(x, base.valid)  # [B, h, w, F]
-        geo = self.geo_head(x)
-        sem = self.sem_head(x)
+        x = self.attention(x, base.valid if g == 1 else coarse_valid)  # [B, h/g, w/g, F]
+        geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
+        sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
+        x = _to_cells(x.repeat(1, 1, 1, g * g), g) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
         z0 = base.depth
         z = z0 * (1.0 + cfg.max_depth_delta * torch.tanh(geo[..., 2]))
@@ -251,6 +263,43 @@ class Predictor(nn.Module):
         return batch.gaussians(0, frame.index)
 
 
+def _to_cells(t: torch.Tensor, g: int) -> torch.Tensor:
+    """Per-token outputs [B, h, w, g*g*D] (cell-major: channel block r*g + c is sub-cell (r, c)) -> [B, g*h, g*w, D]."""
+    if g == 1:
+        return t
+    B, h, w, C = t.shape
+    D = C // (g * g)
+    return t.reshape(B, h, w, g, g, D).permute(0, 1, 3, 2, 4, 5).reshape(B, h * g, w * g, D)
+
+
+def expand_state(state: dict, config: PredictorConfig, target: PredictorConfig) -> dict:
+    """A checkpoint's model state (of ``config``) made to fit a model of ``target`` that grows it.
+
+    Two growths keep what the checkpoint predicts, for fine-tuning a trained model:
+
+    - ``subdivide`` 1 -> g: every cell's rows of the geometry and semantic heads' last
+      layers start as copies of its token's, so every cell gets its token's corrections
+      (starting from the cell's own pixel, colour and depth);
+    - ``backbone.depth_geometry`` off -> on: the depth stem's new input channels (height,
+      normal) start with zero weights.
+
+    Anything else must already match (see :func:`check_compatible`).
+    """
+    out = dict(state)
+    if target.subdivide != config.subdivide:
+        if config.subdivide != 1:
+            raise CheckpointError(f"only a subdivide=1 model can be expanded into subdivide={target.subdivide} (this one has {config.subdivide})")
+        g2 = target.subdivide**2
+        for key in ("geo_head.2.weight", "geo_head.2.bias", "sem_head.2.weight", "sem_head.2.bias"):
+            out[key] = state[key].repeat(g2, *([1] * (state[key].ndim - 1)))
+    if target.backbone.depth_geometry != config.backbone.depth_geometry:
+        if config.backbone.depth_geometry:
+            raise CheckpointError("a model with backbone.depth_geometry cannot be turned into one without it")
+        w = state["backbone.depth_stem.0.weight"]  # [16, 2, 3, 3]
+        out["backbone.depth_stem.0.weight"] = torch.cat([w, w.new_zeros((w.shape[0], 4) + tuple(w.shape[2:]))], dim=1)
+    return out
+
+
 def _rotate_quats(T_world_camera: torch.Tensor, q_cam: torch.Tensor) -> torch.Tensor:
     """Camera-frame rotations q_cam [B, h, w, 4] (wxyz) expressed in the world frame: R_wc * R(q)."""
     from gs4.camera import quat_multiply, rotmat_to_quat
@@ -299,12 +348,12 @@ def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> 
         diffs.append(f"classes: checkpoint has {len(ckpt['class_names'])} {list(ckpt['class_names'])[:4]}..., expected {len(expect.class_names)} {list(expect.class_names)[:4]}...")
     if list(stored.get("stages", [])) != list(expect.stages):
         diffs.append(f"stages: checkpoint has {stored.get('stages')}, expected {list(expect.stages)}")
-    for key in ("feature_dim", "attn_layers", "attn_heads", "window"):
-        if stored.get(key) != getattr(expect, key):
+    for key in ("feature_dim", "attn_layers", "attn_heads", "window", "subdivide"):
+        if stored.get(key, 1 if key == "subdivide" else None) != getattr(expect, key):
             diffs.append(f"{key}: checkpoint has {stored.get(key)}, expected {getattr(expect, key)}")
     exp_bb = asdict(expect.backbone)
-    for key in ("arch", "encoder_blocks", "extra_channels", "decoder_dim"):
-        if stored.get("backbone", {}).get(key) != exp_bb[key]:
+    for key in ("arch", "encoder_blocks", "extra_channels", "decoder_dim", "depth_geometry"):
+        if stored.get("backbone", {}).get(key, False if key == "depth_geometry" else None) != exp_bb[key]:
             diffs.append(f"backbone.{key}: checkpoint has {stored.get('backbone', {}).get(key)}, expected {exp_bb[key]}")
     if diffs:
         raise CheckpointError(f"{path}: checkpoint does not match the expected model: " + "; ".join(diffs))
@@ -336,6 +385,22 @@ def read_checkpoint(path: str | Path) -> dict:
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"{path}: expected a checkpoint dict, got {type(ckpt).__name__}")
     return ckpt
+
+
+def start_from_checkpoint(model: Predictor, checkpoint: str | Path) -> None:
+    """Load a checkpoint's weights into ``model`` (in place) to start a training from them.
+
+    The checkpoint must match the model's config except where the model grows it
+    (:func:`expand_state`: ``subdivide`` from 1, ``backbone.depth_geometry`` switched on);
+    anything else that differs is a CheckpointError.
+    """
+    path = Path(checkpoint)
+    ckpt = read_checkpoint(path)
+    cfg = _config_from_checkpoint(ckpt, path)
+    as_stored = dataclasses.replace(model.config, subdivide=cfg.subdivide,
+                                    backbone=dataclasses.replace(model.config.backbone, depth_geometry=cfg.backbone.depth_geometry))
+    check_compatible(ckpt, path, as_stored)
+    load_state_checked(model, expand_state(ckpt["model"], cfg, model.config), path)
 
 
 def load_predictor(checkpoint: str | Path | None = None, device="cpu", expect: PredictorConfig | None = None,

@@ -38,8 +38,8 @@ from gs4.config import dump_config, load_config, to_dict, with_overrides
 from gs4.data.synthetic.spec import HELD_OUT_SEED_START
 from gs4.errors import ConfigError, DataError
 from gs4.metrics import confusion_matrix, miou, psnr
-from gs4.models.baseline import BaselinePredictor, stage_stride
-from gs4.models.predictor import Predictor, PredictorConfig, predictor_state
+from gs4.models.baseline import BaselinePredictor
+from gs4.models.predictor import Predictor, PredictorConfig, predictor_state, start_from_checkpoint
 from gs4.train.common import (
     DistInfo,
     MetricsLog,
@@ -131,6 +131,12 @@ class TrainPredictorConfig:
     val_every: int = 200
     ckpt_every_s: float = 180.0
     render_backend: str = "auto"
+    #: Start a fresh run from this predictor checkpoint's weights ("" = from the
+    #: pretrained backbone). Its architecture must match ``model`` except where ``model``
+    #: grows it: a one-per-token checkpoint is expanded into a subdividing model, and
+    #: depth-geometry inputs are added (:func:`gs4.models.predictor.expand_state`).
+    #: Ignored when resuming.
+    init_checkpoint: str = ""
 
     @property
     def total_steps(self) -> int:
@@ -321,7 +327,7 @@ def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossW
     B = batch.rgb.shape[0]
     H, W = batch.labels.shape[1:]
     for s, pred in preds.items():
-        stride = stage_stride(s)
+        stride = pred.stride  # the Gaussians' cell size (the token stride / subdivide)
         ph, pw = (-H) % 32, (-W) % 32
         labels = torch.nn.functional.pad(batch.labels, (0, pw, 0, ph), value=255)
         target = token_label_distribution(labels, stride, net.num_classes).reshape(B, -1, net.num_classes)
@@ -486,6 +492,8 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
 
     seed_everything(cfg.seed + 1000 * info.rank)
     model = Predictor(cfg.model).to(info.device)
+    if cfg.init_checkpoint and not (resume and (out / "last.pt").is_file()):
+        start_from_checkpoint(model, cfg.init_checkpoint)
     groups = _param_groups(model, cfg)
     opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     step = 0

@@ -168,3 +168,107 @@ def test_checkpoint_round_trip_and_mismatches(tmp_path, model):
     torch.save({"model": {}}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not a predictor checkpoint"):
         load_predictor(tmp_path / "other.pt")
+
+
+def test_subdivided_model_starts_as_the_baseline_at_the_cell_stride():
+    """subdivide=2: an untrained model makes the baseline's Gaussians of the next-finer grid.
+
+    Stage 3 (16-pixel tokens) split into 2 x 2 cells is the baseline at stage 2 (8-pixel
+    cells): same centres, radii, colours and dropped cells, while attention runs on the
+    16-pixel tokens (every cell carries its token's feature).
+    """
+    torch.manual_seed(0)
+    sub = Predictor(PredictorConfig(subdivide=2)).eval()
+    f = _frame(hole=True)
+    base = BaselinePredictor(radius_factor=sub.config.radius_factor)
+    g, b = sub.predict(f, stage=3), base.predict(f, stage=2)
+    assert len(g) == len(b) > 0
+    torch.testing.assert_close(g.means, b.means, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(g.scales, b.scales, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(g.colors, b.colors)
+    # Stage 2 split into 4-pixel cells is the baseline with subdivide=2 (stride 4).
+    g, b = sub.predict(f, stage=2), BaselinePredictor(radius_factor=sub.config.radius_factor, subdivide=2).predict(f, stage=2)
+    assert len(g) == len(b) == 16 * 24 * 3 // 4
+    torch.testing.assert_close(g.means, b.means, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(g.scales, b.scales, atol=1e-6, rtol=1e-5)
+    # The 4 cells of a token share its feature: 96x64 at stage 3 has 6 x 4 tokens.
+    pred = sub.forward_tensors(*_tensors(f), stage=3)
+    assert pred.grid == (8, 12) and pred.stride == 8
+    feats = pred.features[0].reshape(4, 2, 6, 2, -1)
+    assert torch.equal(feats[:, 0, :, 0], feats[:, 1, :, 1]) and torch.equal(feats[:, 0, :, 0], feats[:, 0, :, 1])
+    assert not torch.equal(feats[0, 0, 0, 0], feats[0, 0, 1, 0])
+
+
+def _tensors(f: Frame):
+    from gs4.models.baseline import frame_tensors
+
+    return frame_tensors(f, None, "cpu")
+
+
+def test_expanding_a_checkpoint_copies_each_token_to_its_cells(tmp_path):
+    """A trained one-per-token model expanded to 2 x 2: every cell gets its token's corrections."""
+    from gs4.models.predictor import start_from_checkpoint
+
+    torch.manual_seed(1)
+    one = Predictor(PredictorConfig()).eval()
+    with torch.no_grad():  # a "trained" head: non-zero corrections
+        for p in list(one.geo_head.parameters()) + list(one.sem_head.parameters()):
+            p.normal_(0.0, 0.3)
+    save_checkpoint(tmp_path / "one.pt", predictor_state(one))
+    sub = Predictor(PredictorConfig(subdivide=2)).eval()
+    start_from_checkpoint(sub, tmp_path / "one.pt")
+    f = _frame(hole=False)
+    a = one.forward_tensors(*_tensors(f), stage=2)  # [1, 8*12] tokens
+    b = sub.forward_tensors(*_tensors(f), stage=2)  # [1, 16*24] cells
+    cells = lambda t: t[0].reshape(8, 2, 12, 2, -1)  # noqa: E731
+    tok = lambda t: t[0].reshape(8, 1, 12, 1, -1)  # noqa: E731
+    for name in ("quats", "sem_logits", "features"):
+        torch.testing.assert_close(cells(getattr(b, name)), tok(getattr(a, name)).expand(8, 2, 12, 2, -1), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(cells(b.opacity_logits[..., None]), tok(a.opacity_logits[..., None]).expand(8, 2, 12, 2, 1))
+    # ... while the centres start from each cell's own pixel: they differ within a token.
+    assert not torch.allclose(cells(b.means)[:, 0, :, 0], cells(b.means)[:, 1, :, 1])
+
+    with pytest.raises(CheckpointError, match="feature_dim: checkpoint has 64, expected 32"):
+        start_from_checkpoint(Predictor(PredictorConfig(subdivide=2, feature_dim=32)), tmp_path / "one.pt")
+    save_checkpoint(tmp_path / "sub.pt", predictor_state(sub))
+    with pytest.raises(CheckpointError, match="subdivide: checkpoint has 2, expected 1"):
+        load_predictor(tmp_path / "sub.pt", expect=PredictorConfig())
+    with pytest.raises(CheckpointError, match="only a subdivide=1 model"):
+        start_from_checkpoint(Predictor(PredictorConfig(subdivide=4)), tmp_path / "sub.pt")
+    # Depth-geometry inputs added to a trained model: zero weights, the same predictions.
+    geo = Predictor(PredictorConfig(backbone=BackboneConfig(depth_geometry=True))).eval()
+    start_from_checkpoint(geo, tmp_path / "one.pt")
+    torch.testing.assert_close(geo.forward_tensors(*_tensors(f), stage=3).means, one.forward_tensors(*_tensors(f), stage=3).means)
+    save_checkpoint(tmp_path / "geo.pt", predictor_state(geo))
+    with pytest.raises(CheckpointError, match="depth_geometry cannot be turned into one without it"):
+        start_from_checkpoint(Predictor(PredictorConfig()), tmp_path / "geo.pt")
+    with pytest.raises(Exception, match="subdivide = 3"):
+        Predictor(PredictorConfig(subdivide=3))
+
+
+def test_depth_points_normals_of_planes():
+    """Normals of a fronto-parallel and a tilted plane, facing the camera; holes give zero normals."""
+    from gs4.models.backbone import depth_points_normals
+
+    H, W = 24, 32
+    K = torch.tensor([[30.0, 0, (W - 1) / 2], [0, 30.0, (H - 1) / 2], [0, 0, 1]])[None]
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
+    # The plane n . p = d with n = (0, -sin a, -cos a) (a floor-like tilt towards the camera):
+    # z = d / (n . ray) for the ray ((u - cx) / fx, (v - cy) / fy, 1).
+    a = 0.6
+    n = torch.tensor([0.0, -np.sin(a), -np.cos(a)])
+    ray = torch.stack([(u - K[0, 0, 2]) / 30.0, (v - K[0, 1, 2]) / 30.0, torch.ones_like(u)])
+    z = -2.0 / (n[:, None, None] * ray).sum(0)
+    depth = z[None, None].clone()
+    depth[0, 0, 5, 7] = 0.0
+    points, normals = depth_points_normals(depth, K)
+    torch.testing.assert_close(points[0, 2], depth[0, 0])
+    inner = normals[0, :, 1:-1, 1:-1].reshape(3, -1)
+    good = inner.norm(dim=0) > 0
+    assert int((~good).sum()) == 5  # the hole and its 4 neighbours
+    torch.testing.assert_close(inner[:, good], n[:, None].expand(3, int(good.sum())), atol=1e-4, rtol=0)
+    flat = depth_points_normals(torch.full((1, 1, H, W), 1.5), K)[1]
+    torch.testing.assert_close(flat[0, :, 1:-1, 1:-1], torch.tensor([0.0, 0.0, -1.0])[:, None, None].expand(3, H - 2, W - 2))
+    # The stem input: zero height and normal where depth is missing.
+    bb_in = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, depth_geometry=True)).normalise_inputs(torch.rand(1, 3, H, W), depth, K)[1]
+    assert bb_in.shape == (1, 6, H, W) and bool((bb_in[0, :, 5, 7] == 0).all())
