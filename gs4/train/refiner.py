@@ -9,7 +9,10 @@ at up to ``past_views`` earlier views of the window and supervised with
 ``1.0 * RGB L1 + 0.2 * (1 - SSIM) + 1.0 * depth L1 + 0.1 * semantic CE`` (the shared loss
 terms of :mod:`gs4.train.losses`; see :class:`RefinerLossWeights` for why L1), plus an optional opacity L1 on the refined
 Gaussians (``opacity_reg``, our addition: it lets the refiner fade out redundant Gaussians
-so that pruning has something to remove).
+so that pruning has something to remove). ``opacity_reg_kind: logit`` replaces the L1 by
+``softplus(logit - logit(prune_opacity))``, whose pull on a Gaussian's opacity logit does not
+fade as the opacity falls (the L1's does, as o (1 - o)) and stops once it is below the
+pruning threshold.
 
 The loss of the whole window is back-propagated through every refiner call of the
 window, so the refined features f_i, which only matter to the next frames' refinement,
@@ -107,6 +110,9 @@ class RefinerTrainConfig:
     mapper: MapperConfig = field(default_factory=MapperConfig)
     loss: RefinerLossWeights = field(default_factory=RefinerLossWeights)
     opacity_reg: float = 0.0
+    #: "l1": mean opacity of the refined Gaussians; "logit": mean softplus of their opacity
+    #: logit above the pruning threshold's logit (see the module docstring).
+    opacity_reg_kind: str = "l1"
     #: Detach the map between the frames of a window (truncated back-propagation: cheaper,
     #: but then the refined features, which only matter to later frames, get no gradient).
     detach_between_frames: bool = False
@@ -155,6 +161,8 @@ class RefinerTrainConfig:
             raise ConfigError(
                 f"train_refiner: seeds {self.seed_start}..{self.seed_start + self.num_scenes + self.val_scenes - 1} reach the held-out range (>= {HELD_OUT_SEED_START})"
             )
+        if self.opacity_reg_kind not in ("l1", "logit"):
+            raise ConfigError(f"train_refiner: opacity_reg_kind {self.opacity_reg_kind!r}: expected 'l1' or 'logit'")
         if min(self.schedule) < 1 or self.frame_gap_max < 1 or self.num_scenes < 1 or self.supervision_downsample < 1:
             raise ConfigError("train_refiner: schedule entries, frame_gap_max, num_scenes and supervision_downsample must be >= 1")
         if (max(self.schedule) - 1) * self.frame_gap_max >= self.frames_per_scene:
@@ -317,7 +325,10 @@ def window_loss(
         total = terms["total"]
         if config.opacity_reg > 0 and len(refined):
             terms["opacity_l1"] = refined.opacities.mean()
-            total = total + config.opacity_reg * terms["opacity_l1"]
+            if config.opacity_reg_kind == "logit":
+                p = config.mapper.prune_opacity
+                terms["opacity_logit"] = torch.nn.functional.softplus(refined.opacity_logits - math.log(p / (1.0 - p))).mean()
+            total = total + config.opacity_reg * terms["opacity_l1" if config.opacity_reg_kind == "l1" else "opacity_logit"]
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach())
         keep = prune_mask(new_map.opacities.detach(), config.mapper)
@@ -344,10 +355,10 @@ def sample_window(scenes: list[list[CachedFrame]], length: int, config: RefinerT
 
 @torch.no_grad()
 def validate(scenes: list[list[CachedFrame]], refiner: GaussianRefinementNetwork, config: RefinerTrainConfig) -> dict[str, float]:
-    """PSNR of refined vs prediction-only mapping over fixed 8-frame windows of the validation scenes."""
+    """PSNR and Gaussian count of refined (and pruned) vs prediction-only mapping over fixed 8-frame windows of the validation scenes."""
     from gs4.metrics import psnr
 
-    out = {"val_psnr": [], "val_psnr_pred_only": []}
+    out: dict[str, list[float]] = {"val_psnr": [], "val_psnr_pred_only": [], "val_gaussians": [], "val_gaussians_pred_only": []}
     length = max(config.schedule)
     for frames in scenes:
         for start in range(0, len(frames) - length * 2 + 1, max(1, len(frames) // 3)):
@@ -362,9 +373,11 @@ def validate(scenes: list[list[CachedFrame]], refiner: GaussianRefinementNetwork
                 tg = _targets(window)
                 rgb, _, _ = render_views(g.means, g.quats, g.scales, g.opacities, g.colors, tg.K, tg.T_world_camera, tg.depth.shape[2], tg.depth.shape[1])
                 out[key].append(float(psnr(rgb.clamp(0, 1), tg.rgb).mean()))
+                out[key.replace("psnr", "gaussians")].append(float(len(g)))
     res = {k: float(np.mean(v)) for k, v in out.items() if v}
     if res:
         res["val_psnr_gain"] = res["val_psnr"] - res["val_psnr_pred_only"]
+        res["val_pruned_fraction"] = 1.0 - res["val_gaussians"] / max(1.0, res["val_gaussians_pred_only"])
     return res
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -137,6 +138,32 @@ def test_window_loss_reaches_the_refiner_and_training_lowers_it(scene, predictor
     assert losses[-1] < 0.9 * losses[0], losses
 
 
+def test_logit_opacity_regulariser_fades_gaussians_below_the_pruning_threshold(scene, predictor_ckpt, tmp_path):
+    """opacity_reg_kind logit: at the same weight and steps its pull takes refined Gaussians below
+    prune_opacity while the L1's, which fades as o (1 - o), leaves them all above it."""
+    from gs4.models.predictor import load_predictor
+
+    cfg_l1 = tiny_config(scene, predictor_ckpt, tmp_path, opacity_reg=0.5, opacity_reg_kind="l1")
+    cfg_logit = dataclasses.replace(cfg_l1, opacity_reg_kind="logit")
+    frames = load_scene(str(scene), load_predictor(predictor_ckpt), cfg_l1, torch.device("cpu"))
+    window = frames[0:6:2]
+    below = {}
+    for name, cfg in (("l1", cfg_l1), ("logit", cfg_logit)):
+        torch.manual_seed(0)
+        refiner = GaussianRefinementNetwork(cfg.refiner)
+        opt = torch.optim.Adam(refiner.parameters(), lr=0.05)
+        for _ in range(20):
+            opt.zero_grad()
+            terms = window_loss(window, 2, refiner, cfg, random.Random(0), backward=True)
+            opt.step()
+        assert "opacity_l1" in terms and (("opacity_logit" in terms) == (name == "logit"))
+        with torch.no_grad():
+            g = frames[0].predicted[2]
+            g_new, refined = map_step(g.select(torch.zeros(len(g), dtype=torch.bool)), g, frames[0], refiner, cfg.mapper)
+        below[name] = float((refined.opacities < cfg.mapper.prune_opacity).float().mean())
+    assert below["logit"] > 0.5 and below["l1"] < 0.05, below
+
+
 def test_train_writes_checkpoint_log_curve_and_resumes(scene, predictor_ckpt, tmp_path):
     out = tmp_path / "run"
     path = train(tiny_config(scene, predictor_ckpt, out))
@@ -184,6 +211,7 @@ def test_cli_with_yaml_config_and_overrides(scene, predictor_ckpt, tmp_path):
     recs = [json.loads(line) for line in (tmp_path / "o" / "log.jsonl").read_text().splitlines()]
     val = [r for r in recs if r["split"] == "val"]
     assert len(val) == 1 and np.isfinite(val[0]["val_psnr"]) and "val_psnr_gain" in val[0]
+    assert val[0]["val_gaussians"] > 0 and val[0]["val_pruned_fraction"] == pytest.approx(1 - val[0]["val_gaussians"] / val[0]["val_gaussians_pred_only"])
     # The first validation is the best so far: it is kept as refiner_best.pt with its step and gain.
     best = torch.load(tmp_path / "o" / "refiner_best.pt", weights_only=False)
     assert best["step"] == 1 and best["val_psnr_gain"] == pytest.approx(val[0]["val_psnr_gain"])
@@ -195,6 +223,8 @@ def test_config_errors(scene, predictor_ckpt, tmp_path):
         RefinerTrainConfig(seed_start=999_999, num_scenes=4)
     with pytest.raises(ConfigError, match="does not fit"):
         RefinerTrainConfig(frames_per_scene=10, schedule=[8], phase_steps=[1], frame_gap_max=3)
+    with pytest.raises(ConfigError, match="opacity_reg_kind 'l2'"):
+        RefinerTrainConfig(opacity_reg_kind="l2")
     with pytest.raises(ConfigError, match="equal length"):
         RefinerTrainConfig(schedule=[2, 4], phase_steps=[1])
     with pytest.raises(ConfigError, match="F = 64"):
