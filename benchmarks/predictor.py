@@ -9,7 +9,9 @@ poses; input and +offset frames), and the TUM / NYU / SUN single frames (input v
 For every size and stage 2, 3, 4 it prints, for the learned model and the baseline, PSNR
 and depth L1 (cm) at the input view and at the view ``offset`` frames later (co-visible
 pixels only), 2D mIoU of the rendered semantics at the input view (synthetic), Gaussians
-per frame, and the time of one ``predict`` call on 2 threads.
+per frame, and the time of one ``predict`` call on 2 threads. For a model with several
+Gaussians per token (``subdivide`` g > 1) a second baseline, "baseline/g" (one Gaussian per
+cell of stride S / g: as many Gaussians as the model), is evaluated too.
 """
 
 from __future__ import annotations
@@ -83,6 +85,10 @@ def main() -> int:
     big = max(sizes)
     model = load_predictor(args.checkpoint)
     base = BaselinePredictor(model.num_classes, model.feature_dim, radius_factor=args.baseline_radius)
+    g = model.config.subdivide
+    contenders = [("learned", model), ("baseline", base)]
+    if g > 1:
+        contenders.append((f"base/{g}", BaselinePredictor(model.num_classes, model.feature_dim, radius_factor=args.baseline_radius, subdivide=g)))
     sets = {
         "synthetic held-out": held_out_pairs(args.scenes, args.frames, big[0], big[1], args.offset, sizes, args.cache),
         "ICL (zero-shot)": icl_pairs(args.offset, sizes),
@@ -96,7 +102,7 @@ def main() -> int:
         for size in sizes:
             pairs = by_size[size]
             for stage in args.stages:
-                for tag, pred in (("learned", model), ("baseline", base)):
+                for tag, pred in contenders:
                     ev = evaluate_frames(pred, pairs, stage, args.offset)
                     ms = time_predict(pred, pairs[0][0], stage, reps=5) if name.startswith("synthetic") else float("nan")
                     row = {"data": name, "size": f"{size[0]}x{size[1]}", "stage": stage, "model": tag, "ms": ms, **ev}

@@ -1,7 +1,8 @@
 # Training of the Gaussian Prediction Model (gs4 train predictor --config static_configs/train_predictor.yaml).
 # Synthetic training seeds only (never the held-out seeds >= 1_000_000, never icl_livingroom1_micro).
 # Sized for a 2-core CPU: ~1 s per step at 160x120 on an idle box (batch 4, 3 views, stages 2/3/4).
-# The shipped checkpoints/predictor.pt: `gs4 train predictor --config static_configs/train_predictor.yaml
+# checkpoints/predictor_g1.pt (one Gaussian per token; the start of train_predictor_dense.yaml,
+# which makes the shipped checkpoints/predictor.pt): `gs4 train predictor --config static_configs/train_predictor.yaml
 #   --out runs/predictor_main --max-minutes 44` (resumed once at step 467 to switch augmentation on),
 # 1350 steps in ~75 min on a shared, heavily loaded box; log and curve in docs/training/.
 model:

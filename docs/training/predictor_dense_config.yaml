@@ -1,0 +1,94 @@
+model:
+  backbone:
+    arch: efficientnet-lite0
+    pretrained: wheel
+    pretrained_path: ''
+    encoder_blocks: 11
+    extra_channels: 160
+    decoder_dim: 64
+    freeze_stem: true
+    decoder_min_level: 2
+    depth_geometry: true
+  feature_dim: 64
+  attn_layers: 2
+  attn_heads: 4
+  window: 8
+  class_names:
+  - wall
+  - floor
+  - cabinet
+  - bed
+  - chair
+  - sofa
+  - table
+  - door
+  - window
+  - bookshelf
+  - picture
+  - counter
+  - desk
+  - curtain
+  - refrigerator
+  - shower curtain
+  - toilet
+  - sink
+  - bathtub
+  - otherfurniture
+  stages:
+  - 2
+  - 3
+  - 4
+  radius_factor: 0.7
+  init_opacity: 0.9
+  max_offset: 1.0
+  max_depth_delta: 0.25
+  subdivide: 2
+data:
+  cache_dir: .cache/predictor_scenes
+  first_seed: 1
+  num_scenes: 96
+  val_first_seed: 900000
+  val_scenes: 3
+  frames_per_scene: 40
+  width: 320
+  height: 240
+  spec_extra: noise=1
+  min_scenes: 0
+  rescan_every: 50
+  augment: true
+  views: 3
+  min_offset: 3
+  max_offset: 15
+loss:
+  rgb_mse: 10.0
+  ssim: 0.0
+  depth_l1: 1.0
+  semantic_ce: 0.1
+  token_seg: 1.0
+curriculum:
+- steps: 600
+  width: 160
+  height: 120
+- steps: 300
+  width: 224
+  height: 168
+- steps: 100
+  width: 320
+  height: 240
+batch_size: 4
+lr: 0.0005
+backbone_lr_scale: 0.3
+weight_decay: 0.0001
+grad_clip: 1.0
+freeze_bn: true
+decay_fraction: 0.4
+warmup_steps: 20
+device: cpu
+threads: 2
+seed: 0
+out_dir: runs/predictor_dense
+log_every: 10
+val_every: 150
+ckpt_every_s: 180.0
+render_backend: auto
+init_checkpoint: checkpoints/predictor_g1.pt
