@@ -17,8 +17,9 @@ stride-4 features (the output of the first stage), so that the pretrained RGB pa
 unchanged at the start of training. With ``depth_geometry`` the stem also reads what the
 depth says about the scene's layout in the camera frame, the cues of HHA-style RGB-D
 segmentation without a gravity estimate: each pixel's height below the camera
-Y = (v - cy) z / fy and its surface normal from the back-projected depth (it needs K). With ``freeze_stem`` the pretrained stem and stride-4
-blocks take no gradient and run without autograd.
+Y = (v - cy) z / fy and its surface normal from the back-projected depth (it needs K).
+With ``freeze_stem`` the pretrained stem and stride-4 blocks take no gradient and run
+without autograd.
 
 Inputs must have H and W divisible by 32 (the predictor pads).
 """

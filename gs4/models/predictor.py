@@ -348,13 +348,16 @@ def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> 
         diffs.append(f"classes: checkpoint has {len(ckpt['class_names'])} {list(ckpt['class_names'])[:4]}..., expected {len(expect.class_names)} {list(expect.class_names)[:4]}...")
     if list(stored.get("stages", [])) != list(expect.stages):
         diffs.append(f"stages: checkpoint has {stored.get('stages')}, expected {list(expect.stages)}")
+    # Keys added after version-1 checkpoints were first written read as their old behaviour.
     for key in ("feature_dim", "attn_layers", "attn_heads", "window", "subdivide"):
-        if stored.get(key, 1 if key == "subdivide" else None) != getattr(expect, key):
-            diffs.append(f"{key}: checkpoint has {stored.get(key)}, expected {getattr(expect, key)}")
+        have = stored.get(key, 1 if key == "subdivide" else None)
+        if have != getattr(expect, key):
+            diffs.append(f"{key}: checkpoint has {have}, expected {getattr(expect, key)}")
     exp_bb = asdict(expect.backbone)
     for key in ("arch", "encoder_blocks", "extra_channels", "decoder_dim", "depth_geometry"):
-        if stored.get("backbone", {}).get(key, False if key == "depth_geometry" else None) != exp_bb[key]:
-            diffs.append(f"backbone.{key}: checkpoint has {stored.get('backbone', {}).get(key)}, expected {exp_bb[key]}")
+        have = stored.get("backbone", {}).get(key, False if key == "depth_geometry" else None)
+        if have != exp_bb[key]:
+            diffs.append(f"backbone.{key}: checkpoint has {have}, expected {exp_bb[key]}")
     if diffs:
         raise CheckpointError(f"{path}: checkpoint does not match the expected model: " + "; ".join(diffs))
 

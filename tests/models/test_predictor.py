@@ -272,3 +272,14 @@ def test_depth_points_normals_of_planes():
     # The stem input: zero height and normal where depth is missing.
     bb_in = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, depth_geometry=True)).normalise_inputs(torch.rand(1, 3, H, W), depth, K)[1]
     assert bb_in.shape == (1, 6, H, W) and bool((bb_in[0, :, 5, 7] == 0).all())
+
+
+def test_shipped_checkpoint_is_the_dense_model_and_g1_reads_as_one_per_token():
+    """The shipped predictor subdivides with depth geometry; the kept one-per-token start does not."""
+    from gs4.models.predictor import DEFAULT_CHECKPOINT
+
+    shipped = load_predictor(fuse=False)
+    assert shipped.config.subdivide == 2 and shipped.config.backbone.depth_geometry
+    g1 = DEFAULT_CHECKPOINT.with_name("predictor_g1.pt")
+    with pytest.raises(CheckpointError, match=r"subdivide: checkpoint has 1, expected 2.*depth_geometry: checkpoint has False, expected True"):
+        load_predictor(g1, expect=shipped.config)
