@@ -257,7 +257,7 @@ class RGBDBackbone(nn.Module):
         if K is None:
             raise ValueError("backbone with depth_geometry needs the intrinsics K [B, 3, 3]")
         points, normals = depth_points_normals(depth, K)
-        return x, torch.cat([d, valid, points[:, 1:2] * valid / 2.0, normals], dim=1)
+        return x, torch.cat([d, valid, points[:, 1:2] / 2.0, normals], dim=1)  # points are 0 where depth is missing
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor | None = None) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         assert rgb.ndim == 4 and rgb.shape[1] == 3, rgb.shape

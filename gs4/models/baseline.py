@@ -31,6 +31,8 @@ from gs4.errors import DataError
 from gs4.gaussians import Gaussians
 
 STAGES = (2, 3, 4)
+#: Allowed Gaussians per token side (``subdivide``) of the predictors.
+SUBDIVISIONS = (1, 2, 4)
 
 
 def stage_stride(stage: int) -> int:
@@ -140,8 +142,8 @@ class BaselinePredictor:
         self.device = torch.device(device)
         #: Gaussians per token side (as the learned model's ``subdivide``): one Gaussian per
         #: cell of stride S / subdivide, i.e. as many Gaussians as a subdividing model makes.
-        if subdivide not in (1, 2, 4):
-            raise ValueError(f"BaselinePredictor: subdivide must be 1, 2 or 4, got {subdivide!r}")
+        if subdivide not in SUBDIVISIONS:
+            raise ValueError(f"BaselinePredictor: subdivide must be one of {SUBDIVISIONS}, got {subdivide!r}")
         self.subdivide = int(subdivide)
 
     def predict(self, frame: Frame, stage: int = 2, T_world_camera: np.ndarray | torch.Tensor | None = None) -> Gaussians:

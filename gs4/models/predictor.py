@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from gs4.config import from_dict
@@ -41,7 +42,7 @@ from gs4.errors import CheckpointError, ConfigError
 from gs4.gaussians import Gaussians
 from gs4.models.attention2d import LocalAttention2d
 from gs4.models.backbone import BackboneConfig, RGBDBackbone, fuse_batchnorm_
-from gs4.models.baseline import STAGES, backproject_tokens, frame_tensors, pad_to_multiple, stage_stride, token_base
+from gs4.models.baseline import STAGES, SUBDIVISIONS, backproject_tokens, frame_tensors, pad_to_multiple, stage_stride, token_base
 
 #: Format version of predictor checkpoints.
 CHECKPOINT_VERSION = 1
@@ -130,8 +131,8 @@ class Predictor(nn.Module):
         for s in config.stages:
             if s not in STAGES:
                 raise ConfigError(f"predictor.stages: {s} is not a prediction stage; allowed: {list(STAGES)}")
-        if config.subdivide not in (1, 2, 4):
-            raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected 1, 2 or 4 Gaussians per token side")
+        if config.subdivide not in SUBDIVISIONS:
+            raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected one of {SUBDIVISIONS} Gaussians per token side")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
@@ -192,17 +193,17 @@ class Predictor(nn.Module):
                 K: torch.Tensor, T_world_camera: torch.Tensor) -> PredictionBatch:
         cfg = self.config
         g = cfg.subdivide
-        token_stride = stage_stride(stage)
-        stride = token_stride // g  # the Gaussians' cell size in pixels
-        coarse_valid = token_base(rgb, depth, token_stride).valid if g > 1 else None
+        stride = stage_stride(stage) // g  # the Gaussians' cell size in pixels
         base = token_base(rgb, depth, stride)
         B, h, w = base.depth.shape  # the Gaussian grid: g x the token grid
+        # A token has depth where any of its cells has.
+        token_valid = base.valid if g == 1 else F.max_pool2d(base.valid[:, None].float(), g)[:, 0] > 0
         tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h/g, w/g, Ce + D]
         x = self.token_proj[str(stage)](tokens)
-        x = self.attention(x, base.valid if g == 1 else coarse_valid)  # [B, h/g, w/g, F]
+        x = self.attention(x, token_valid)  # [B, h/g, w/g, F]
         geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
         sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
-        x = _to_cells(x.repeat(1, 1, 1, g * g), g) if g > 1 else x  # each cell keeps its token's feature
+        x = x.repeat_interleave(g, dim=1).repeat_interleave(g, dim=2) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
         z0 = base.depth
         z = z0 * (1.0 + cfg.max_depth_delta * torch.tanh(geo[..., 2]))
@@ -338,6 +339,11 @@ def _config_from_checkpoint(ckpt: dict, path: Path) -> PredictorConfig:
     return cfg
 
 
+#: Architecture keys added after version-1 checkpoints were first written, with the value a
+#: checkpoint without them means (its old behaviour).
+_ADDED_KEYS = {"subdivide": 1, "depth_geometry": False}
+
+
 def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> None:
     """Raise CheckpointError naming what differs between a checkpoint and an expected model config."""
     if expect is None:
@@ -348,14 +354,13 @@ def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> 
         diffs.append(f"classes: checkpoint has {len(ckpt['class_names'])} {list(ckpt['class_names'])[:4]}..., expected {len(expect.class_names)} {list(expect.class_names)[:4]}...")
     if list(stored.get("stages", [])) != list(expect.stages):
         diffs.append(f"stages: checkpoint has {stored.get('stages')}, expected {list(expect.stages)}")
-    # Keys added after version-1 checkpoints were first written read as their old behaviour.
     for key in ("feature_dim", "attn_layers", "attn_heads", "window", "subdivide"):
-        have = stored.get(key, 1 if key == "subdivide" else None)
+        have = stored.get(key, _ADDED_KEYS.get(key))
         if have != getattr(expect, key):
             diffs.append(f"{key}: checkpoint has {have}, expected {getattr(expect, key)}")
     exp_bb = asdict(expect.backbone)
     for key in ("arch", "encoder_blocks", "extra_channels", "decoder_dim", "depth_geometry"):
-        have = stored.get("backbone", {}).get(key, False if key == "depth_geometry" else None)
+        have = stored.get("backbone", {}).get(key, _ADDED_KEYS.get(key))
         if have != exp_bb[key]:
             diffs.append(f"backbone.{key}: checkpoint has {have}, expected {exp_bb[key]}")
     if diffs:

@@ -324,11 +324,11 @@ def window_loss(
         terms = rendering_loss(new_map, _targets(views), config.loss, backend=config.mapper.render_backend)
         total = terms["total"]
         if config.opacity_reg > 0 and len(refined):
-            terms["opacity_l1"] = refined.opacities.mean()
+            reg = terms["opacity_l1"] = refined.opacities.mean()
             if config.opacity_reg_kind == "logit":
                 p = config.mapper.prune_opacity
-                terms["opacity_logit"] = torch.nn.functional.softplus(refined.opacity_logits - math.log(p / (1.0 - p))).mean()
-            total = total + config.opacity_reg * terms["opacity_l1" if config.opacity_reg_kind == "l1" else "opacity_logit"]
+                reg = terms["opacity_logit"] = torch.nn.functional.softplus(refined.opacity_logits - math.log(p / (1.0 - p))).mean()
+            total = total + config.opacity_reg * reg
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach())
         keep = prune_mask(new_map.opacities.detach(), config.mapper)
