@@ -19,10 +19,51 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from torch import nn
+from torch.nn import functional as F
 
 from gs4.errors import RenderInputError
 
-__all__ = ["knn_indices", "neighbour_scale", "KNNAttentionLayer"]
+__all__ = ["NeighbourIndex", "knn_indices", "neighbour_scale", "KNNAttentionLayer"]
+
+
+class NeighbourIndex:
+    """A k-nearest-neighbour index over fixed points, queried for any subset of them.
+
+    points: [N, 3] (any device; detached); k: neighbourhood size (itself included). The
+    tree is built once; :meth:`query` answers for the rows asked, so a caller that needs
+    the neighbourhoods of a few points pays only for those.
+    """
+
+    def __init__(self, points: torch.Tensor, k: int, *, workers: int = 2) -> None:
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise RenderInputError(f"knn_indices: points must have shape [N, 3], got {list(points.shape)}")
+        if k < 1:
+            raise RenderInputError(f"knn_indices: k must be >= 1, got {k}")
+        self.n = points.shape[0]
+        self.k = min(k, max(self.n, 1))
+        self.device = points.device
+        self.workers = workers
+        self._pts = points.detach().to("cpu", torch.float64).numpy()
+        if not np.isfinite(self._pts).all():
+            raise RenderInputError("knn_indices: points contain non-finite values")
+        self._tree = cKDTree(self._pts) if self.n else None
+
+    def query(self, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """Neighbours of points ``rows`` ([R] int64, None = all), sorted by distance with the
+        point itself in column 0 (up to exact duplicates). Returns [R, k] int64."""
+        if self.n == 0:
+            return torch.zeros(0, self.k, dtype=torch.int64, device=self.device)
+        r = np.arange(self.n, dtype=np.int64) if rows is None else rows.detach().cpu().numpy().astype(np.int64)
+        if len(r) == 0:
+            return torch.zeros(0, self.k, dtype=torch.int64, device=self.device)
+        _, idx = self._tree.query(self._pts[r], k=self.k, workers=self.workers)
+        idx = np.asarray(idx, dtype=np.int64).reshape(len(r), self.k)
+        # Put each point itself in column 0 even when duplicates tie at distance 0.
+        has_self = idx == r[:, None]
+        first = np.where(has_self.any(1), has_self.argmax(1), self.k - 1)
+        idx[np.arange(len(r)), first] = idx[:, 0]
+        idx[:, 0] = r
+        return torch.from_numpy(idx).to(self.device)
 
 
 def knn_indices(points: torch.Tensor, k: int, *, workers: int = 2) -> torch.Tensor:
@@ -31,40 +72,22 @@ def knn_indices(points: torch.Tensor, k: int, *, workers: int = 2) -> torch.Tens
     points: [N, 3] (any device; detached). Returns [N, min(k, N)] int64 on points' device,
     sorted by distance, so column 0 is the point itself (up to exact duplicates).
     """
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise RenderInputError(f"knn_indices: points must have shape [N, 3], got {list(points.shape)}")
-    if k < 1:
-        raise RenderInputError(f"knn_indices: k must be >= 1, got {k}")
-    n = points.shape[0]
-    if n == 0:
-        return torch.zeros(0, min(k, 1), dtype=torch.int64, device=points.device)
-    kk = min(k, n)
-    pts = points.detach().to("cpu", torch.float64).numpy()
-    if not np.isfinite(pts).all():
-        raise RenderInputError("knn_indices: points contain non-finite values")
-    tree = cKDTree(pts)
-    _, idx = tree.query(pts, k=kk, workers=workers)
-    idx = np.asarray(idx, dtype=np.int64).reshape(n, kk)
-    # Put each point itself in column 0 even when duplicates tie at distance 0.
-    self_idx = np.arange(n, dtype=np.int64)
-    has_self = idx == self_idx[:, None]
-    first = np.where(has_self.any(1), has_self.argmax(1), kk - 1)
-    idx[np.arange(n), first] = idx[:, 0]
-    idx[:, 0] = self_idx
-    return torch.from_numpy(idx).to(points.device)
+    return NeighbourIndex(points, k, workers=workers).query()
 
 
-def neighbour_scale(points: torch.Tensor, nbr: torch.Tensor) -> torch.Tensor:
+def neighbour_scale(points: torch.Tensor, nbr: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
     """Mean distance from each point to its neighbours (column 0, itself, excluded).
 
-    points: [N, 3]; nbr: [N, k]. Returns [N] (>= 1e-6; 1.0 where k == 1).
+    points: [N, 3]; nbr: [N, k], or [R, k] the neighbours of points ``rows`` ([R] int64).
+    Returns [N] (or [R]) (>= 1e-6; 1.0 where k == 1).
     """
     assert points.ndim == 2 and points.shape[1] == 3, points.shape
-    assert nbr.ndim == 2 and nbr.shape[0] == points.shape[0], (nbr.shape, points.shape)
+    assert nbr.ndim == 2 and nbr.shape[0] == (points.shape[0] if rows is None else rows.shape[0]), (nbr.shape, points.shape)
     if nbr.shape[1] < 2:
-        return torch.ones(points.shape[0], dtype=points.dtype, device=points.device)
+        return torch.ones(nbr.shape[0], dtype=points.dtype, device=points.device)
     p = points.detach()
-    d = (p[nbr[:, 1:]] - p[:, None, :]).norm(dim=-1)  # [N, k-1]
+    centre = p if rows is None else p[rows]
+    d = (p[nbr[:, 1:]] - centre[:, None, :]).norm(dim=-1)  # [N, k-1]
     return d.mean(dim=1).clamp_min(1e-6)
 
 
@@ -85,23 +108,35 @@ class KNNAttentionLayer(nn.Module):
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
 
-    def forward(self, x: torch.Tensor, points: torch.Tensor, nbr: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, points: torch.Tensor, nbr: torch.Tensor, scale: torch.Tensor, rows: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """x: [N, D] tokens; points: [N, 3] world centres; nbr: [N, k] neighbour indices;
-        scale: [N] neighbourhood scale (metres). Returns [N, D]."""
+        scale: [N] neighbourhood scale (metres); rows: [R] int64 indices of the tokens to
+        update, or None for all. Returns [N, D] without rows, else [R, D]: the updated
+        tokens of those rows only (they read keys and values at ``nbr[rows]``, so x need
+        only be correct there and at rows)."""
         n, d = x.shape
         assert d == self.dim, (x.shape, self.dim)
         assert points.shape == (n, 3) and nbr.shape[0] == n and scale.shape == (n,), (points.shape, nbr.shape, scale.shape)
-        k = nbr.shape[1]
+        if rows is not None:
+            assert rows.ndim == 1 and rows.dtype == torch.int64, (rows.shape, rows.dtype)
+            nbr_q, points_q, scale_q, x_q = nbr[rows], points[rows], scale[rows], x[rows]
+        else:
+            nbr_q, points_q, scale_q, x_q = nbr, points, scale, x
+        m, k = nbr_q.shape
         h = self.heads
         dh = d // h
-        q, key, val = self.qkv(self.norm1(x)).chunk(3, dim=-1)  # [N, D] each
-        rel = (points[nbr] - points[:, None, :]) / scale[:, None, None]  # [N, k, 3]
-        rel = torch.cat([rel, rel.norm(dim=-1, keepdim=True)], dim=-1)  # [N, k, 4]
-        pe = self.pos(rel)  # [N, k, D]
-        kn = (key[nbr] + pe).view(n, k, h, dh)
-        vn = (val[nbr] + pe).view(n, k, h, dh)
-        logits = (q.view(n, 1, h, dh) * kn).sum(-1) / dh**0.5  # [N, k, H]
+        w_q, w_kv = self.qkv.weight.split([d, 2 * d]), self.qkv.bias.split([d, 2 * d])
+        q = F.linear(self.norm1(x_q), w_q[0], w_kv[0])  # [M, D]
+        key, val = F.linear(self.norm1(x), w_q[1], w_kv[1]).chunk(2, dim=-1)  # [N, D] each
+        rel = (points[nbr_q] - points_q[:, None, :]) / scale_q[:, None, None]  # [M, k, 3]
+        rel = torch.cat([rel, rel.norm(dim=-1, keepdim=True)], dim=-1)  # [M, k, 4]
+        pe = self.pos(rel)  # [M, k, D]
+        kn = (key[nbr_q] + pe).view(m, k, h, dh)
+        vn = (val[nbr_q] + pe).view(m, k, h, dh)
+        logits = (q.view(m, 1, h, dh) * kn).sum(-1) / dh**0.5  # [M, k, H]
         w = torch.softmax(logits, dim=1)
-        out = (w.unsqueeze(-1) * vn).sum(1).reshape(n, d)  # [N, D]
-        x = x + self.proj(out)
-        return x + self.mlp(self.norm2(x))
+        out = (w.unsqueeze(-1) * vn).sum(1).reshape(m, d)  # [M, D]
+        x_q = x_q + self.proj(out)
+        return x_q + self.mlp(self.norm2(x_q))

@@ -23,7 +23,7 @@ from torch import nn
 from gs4.config import from_dict, to_dict
 from gs4.errors import CheckpointError, ConfigError
 from gs4.gaussians import Gaussians
-from gs4.models.attention3d import KNNAttentionLayer, knn_indices, neighbour_scale
+from gs4.models.attention3d import KNNAttentionLayer, NeighbourIndex, neighbour_scale
 
 __all__ = ["RefinerConfig", "GaussianRefinementNetwork", "load_refiner", "save_refiner", "DEFAULT_CHECKPOINT"]
 
@@ -78,11 +78,17 @@ class GaussianRefinementNetwork(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
-    def deltas(self, g: Gaussians, is_new: torch.Tensor, is_context: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw head outputs. g: N Gaussians; is_new: [N] bool; is_context: [N] bool or None.
+    def deltas(
+        self, g: Gaussians, is_new: torch.Tensor, is_context: torch.Tensor | None = None, num_out: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw head outputs. g: N Gaussians; is_new: [N] bool; is_context: [N] bool or None;
+        num_out: only the first num_out Gaussians' outputs are wanted (None: all).
 
-        Returns (deltas [N, 11]: d_colour 3, d_log_scale 3, d_quat 4, d_opacity 1;
-        d_features [N, F]).
+        Returns (deltas [n, 11]: d_colour 3, d_log_scale 3, d_quat 4, d_opacity 1;
+        d_features [n, F]) for the first n = num_out (or N) Gaussians. With num_out, each
+        layer runs only on the Gaussians the wanted outputs depend on (layer L on the
+        wanted ones, layer L - 1 on their neighbours, and so on): the same outputs as the
+        full pass, for a fraction of its cost when the rest is attention context.
         """
         n = len(g)
         c = self.config
@@ -92,25 +98,57 @@ class GaussianRefinementNetwork(nn.Module):
         if is_context is None:
             is_context = torch.zeros_like(is_new)
         assert is_context.shape == (n,), (is_context.shape, n)
-        nbr = knn_indices(g.means, c.knn, workers=c.knn_workers)  # [N, k]
-        scale = neighbour_scale(g.means, nbr)  # [N]
-        quat = g.quats / g.quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        index = NeighbourIndex(g.means, c.knn, workers=c.knn_workers)
+        partial = num_out is not None and num_out < n
+        if not partial:
+            nbr = index.query()  # [N, k]
+            first = None
+        else:
+            # Receptive fields, last layer first: rows[l] are the tokens layer l must update,
+            # and `first` the tokens whose embedding they read. Neighbours are looked up only
+            # for those (the tree answers row by row); other rows of nbr are never read.
+            nbr = torch.zeros(n, index.k, dtype=torch.int64, device=g.means.device)
+            known = torch.zeros(n, dtype=torch.bool, device=g.means.device)
+
+            def lookup(r: torch.Tensor) -> None:
+                todo = r[~known[r]]
+                nbr[todo] = index.query(todo)
+                known[todo] = True
+
+            rows = [torch.arange(num_out, device=g.means.device)]
+            lookup(rows[0])
+            for _ in range(len(self.blocks) - 1):
+                rows.insert(0, torch.unique(nbr[rows[0]]))
+                lookup(rows[0])
+            first = torch.unique(nbr[rows[0]])
+            lookup(first)
+        sel = (lambda t: t) if first is None else (lambda t: t[first])
+        scale_sel = neighbour_scale(g.means, sel(nbr), first)  # [N] or [|first|]
+        quat = sel(g.quats)
+        quat = quat / quat.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         extra = torch.cat(
             [
-                g.colors,
-                g.log_scales - scale.log()[:, None],
+                sel(g.colors),
+                sel(g.log_scales) - scale_sel.log()[:, None],
                 quat,
-                g.opacity_logits[:, None],
-                is_new.to(g.means.dtype)[:, None],
-                is_context.to(g.means.dtype)[:, None],
-                (g.refine_count.to(g.means.dtype) / c.max_refinements)[:, None],
-                scale.log()[:, None],
+                sel(g.opacity_logits)[:, None],
+                sel(is_new).to(g.means.dtype)[:, None],
+                sel(is_context).to(g.means.dtype)[:, None],
+                (sel(g.refine_count).to(g.means.dtype) / c.max_refinements)[:, None],
+                scale_sel.log()[:, None],
             ],
             dim=-1,
-        )  # [N, 15]
-        x = self.embed(torch.cat([g.features, extra], dim=-1))  # [N, D]
-        for block in self.blocks:
-            x = block(x, g.means, nbr, scale)
+        )  # [N or |first|, 15]
+        x = self.embed(torch.cat([sel(g.features), extra], dim=-1))  # [N or |first|, D]
+        if not partial:
+            for block in self.blocks:
+                x = block(x, g.means, nbr, scale_sel)
+        else:
+            scale = torch.ones(n, dtype=g.means.dtype, device=g.means.device).index_copy(0, first, scale_sel)
+            x = torch.zeros(n, x.shape[1], dtype=x.dtype, device=x.device).index_copy(0, first, x)
+            for block, r in zip(self.blocks, rows):
+                x = x.index_copy(0, r, block(x, g.means, nbr, scale, rows=r))
+            x = x[:num_out]
         x = self.norm(x)
         return self.head(x), self.feature_head(x)
 
@@ -131,8 +169,7 @@ class GaussianRefinementNetwork(nn.Module):
         if context is not None and len(context):
             tokens = Gaussians.cat([g, context.to(g.means.device)])
             ones = torch.ones(len(context), dtype=torch.bool, device=g.means.device)
-            d, d_feat = self.deltas(tokens, torch.cat([is_new, ones]), torch.cat([torch.zeros_like(is_new), ones]))
-            d, d_feat = d[:n], d_feat[:n]
+            d, d_feat = self.deltas(tokens, torch.cat([is_new, ones]), torch.cat([torch.zeros_like(is_new), ones]), num_out=n)
         else:
             d, d_feat = self.deltas(g, is_new)
         d_color, d_scale, d_quat, d_opacity = d.split([3, 3, 4, 1], dim=-1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import numpy as np
 import pytest
 import torch
@@ -93,6 +94,42 @@ def test_attention_is_local():
     assert not (nbr[:50] == 50).any()
     torch.testing.assert_close(out[:50], out2[:50])
     assert (out[50] - out2[50]).abs().max() > 1e-3
+
+
+def test_attention_rows_match_the_full_pass():
+    torch.manual_seed(0)
+    layer = KNNAttentionLayer(16, 4)
+    pts = torch.rand(60, 3)
+    x = torch.randn(60, 16)
+    nbr = knn_indices(pts, 6)
+    scale = neighbour_scale(pts, nbr)
+    rows = torch.tensor([3, 17, 59, 0])
+    torch.testing.assert_close(layer(x, pts, nbr, scale, rows=rows), layer(x, pts, nbr, scale)[rows], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_refiner_with_context_runs_only_the_receptive_field_and_matches_the_full_pass(layers):
+    """forward(g, is_new, context) computes only the rows the refined outputs depend on; the
+    outputs, and the gradients of the refined Gaussians' parameters, equal those of a pass
+    over all tokens."""
+    model = GaussianRefinementNetwork(small_config(layers=layers)).eval()
+    randomise_heads(model)
+    g, ctx = random_gaussians(30, seed=1), random_gaussians(400, seed=2)
+    is_new = torch.arange(30) % 2 == 0
+    g.colors.requires_grad_(True)
+    out = model(g, is_new, ctx)
+    tokens = Gaussians.cat([g, ctx])
+    flags = torch.cat([torch.zeros(30, dtype=torch.bool), torch.ones(400, dtype=torch.bool)])
+    d_full, f_full = model.deltas(tokens, torch.cat([is_new, torch.ones(400, dtype=torch.bool)]), flags)
+    d_part, f_part = model.deltas(tokens, torch.cat([is_new, torch.ones(400, dtype=torch.bool)]), flags, num_out=30)
+    torch.testing.assert_close(d_part, d_full[:30], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(f_part, f_full[:30], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(out.features, g.features + f_full[:30], atol=1e-5, rtol=1e-4)
+    (grad,) = torch.autograd.grad(out.opacity_logits.sum(), g.colors)
+    g2 = dataclasses.replace(g, colors=g.colors.detach().clone().requires_grad_(True))
+    d2, _ = model.deltas(Gaussians.cat([g2, ctx]), torch.cat([is_new, torch.ones(400, dtype=torch.bool)]), flags)
+    (grad2,) = torch.autograd.grad(d2[:30, 10].sum(), g2.colors)
+    torch.testing.assert_close(grad, grad2, atol=1e-5, rtol=1e-4)
 
 
 def test_refiner_is_permutation_equivariant():
