@@ -149,6 +149,9 @@ class RefinerTrainConfig:
     log_every: int = 10
     val_every: int = 100
     checkpoint_every: int = 25
+    #: Also keep the weights of every validated step as out_dir/refiner_step{N}.pt (to pick
+    #: a step by more than the PSNR gain, e.g. the pruned fraction, after the run).
+    keep_val_checkpoints: bool = False
     out_dir: str = "runs/refiner"
     device: str = "cpu"
     threads: int = 2
@@ -460,6 +463,8 @@ def train(config: RefinerTrainConfig, *, resume: bool = True, config_path: str |
                 refiner.eval()
                 res = validate(val, refiner, config)
                 log.write({"step": step, "split": "val", **res})
+                if config.keep_val_checkpoints:
+                    save_refiner(out / f"refiner_step{step:05d}.pt", refiner, {"step": step, **res})
                 if res["val_psnr_gain"] > best_gain:
                     # Model selection on the validation windows: the best step is kept apart.
                     best_gain = res["val_psnr_gain"]

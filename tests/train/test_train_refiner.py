@@ -201,6 +201,7 @@ def test_cli_with_yaml_config_and_overrides(scene, predictor_ckpt, tmp_path):
                 "phase_steps": [1],
                 "frame_gap_max": 1,
                 "val_every": 1,
+                "keep_val_checkpoints": True,
                 "cache_dir": str(tmp_path / "cache"),
             }
         )
@@ -216,6 +217,9 @@ def test_cli_with_yaml_config_and_overrides(scene, predictor_ckpt, tmp_path):
     best = torch.load(tmp_path / "o" / "refiner_best.pt", weights_only=False)
     assert best["step"] == 1 and best["val_psnr_gain"] == pytest.approx(val[0]["val_psnr_gain"])
     assert isinstance(load_refiner(tmp_path / "o" / "refiner_best.pt", feature_dim=64), GaussianRefinementNetwork)
+    # keep_val_checkpoints: every validated step's weights, with its validation figures.
+    kept = torch.load(tmp_path / "o" / "refiner_step00001.pt", weights_only=False)
+    assert kept["step"] == 1 and kept["val_pruned_fraction"] == pytest.approx(val[0]["val_pruned_fraction"])
 
 
 def test_config_errors(scene, predictor_ckpt, tmp_path):
