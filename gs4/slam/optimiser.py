@@ -65,13 +65,15 @@ class OptimiserConfig:
     depth_weight: float = 1.0
     #: Joint Gaussian-pose optimisation (False: Gaussian-only, the ablation).
     optimise_poses: bool = True
-    #: Adam learning rates per parameter group (3DGS's values for the Gaussians; pose
-    #: translation in metres, rotation in radians per step).
-    lr_means: float = 1.6e-4
-    lr_colors: float = 2.5e-3
-    lr_log_scales: float = 5e-3
-    lr_quats: float = 1e-3
-    lr_opacity_logits: float = 5e-2
+    #: Adam learning rates per parameter group (pose translation in metres, rotation in
+    #: radians per step). The Gaussians' are 3 x 3DGS's values, which are tuned for 30k
+    #: steps: a run here takes 1-5. Chosen on validation seed 900010 (60 frames, Open3D
+    #: tracker; PSNR 1 it / 5 its): 1 x 29.81 / 30.94, 3 x 30.65 / 31.19, 10 x - / 31.11 dB.
+    lr_means: float = 4.8e-4
+    lr_colors: float = 7.5e-3
+    lr_log_scales: float = 1.5e-2
+    lr_quats: float = 3e-3
+    lr_opacity_logits: float = 0.15
     lr_pose_translation: float = 5e-4
     lr_pose_rotation: float = 5e-4
     #: Only Gaussians whose centre projects into at least one of the views (with this
