@@ -10,6 +10,7 @@ wins), and builds the dataclass. An unknown key or a value of the wrong type is 
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from pathlib import Path
@@ -18,6 +19,9 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 import yaml
 
 from gs4.errors import ConfigError
+
+#: A decimal number as text (PyYAML reads 5e-3, an exponent without a dot, as a string).
+_FLOAT_LITERAL = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 T = TypeVar("T")
 
@@ -160,6 +164,9 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
             raise ConfigError(f"{source}: key '{key}' has value {value!r}, expected an integer")
         return value
     if tp is float:
+        if isinstance(value, str) and _FLOAT_LITERAL.fullmatch(value.strip()):
+            # PyYAML (YAML 1.1) reads exponents without a dot, like 5e-3, as strings.
+            return float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: key '{key}' has value {value!r}, expected a number")
         return float(value)

@@ -51,6 +51,15 @@ def test_wrong_types_are_errors(tmp_path, text, pattern):
         load_config(tmp_path / "c.yaml", Outer)
 
 
+def test_exponent_without_a_dot_is_a_number(tmp_path):
+    """PyYAML reads 5e-3 as a string; a float key takes it as the number it means."""
+    (tmp_path / "c.yaml").write_text("lr: 5e-3\n")
+    assert load_config(tmp_path / "c.yaml", Outer).lr == 0.005
+    assert with_overrides(Outer(), {"lr": "-2E+1"}).lr == -20.0
+    with pytest.raises(ConfigError, match="key 'lr'.*expected a number"):
+        with_overrides(Outer(), {"lr": "5e"})
+
+
 def test_circular_base_and_missing_base(tmp_path):
     (tmp_path / "a.yaml").write_text("base: b.yaml\n")
     (tmp_path / "b.yaml").write_text("base: a.yaml\n")
