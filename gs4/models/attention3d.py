@@ -127,9 +127,10 @@ class KNNAttentionLayer(nn.Module):
         m, k = nbr_q.shape
         h = self.heads
         dh = d // h
-        w_q, w_kv = self.qkv.weight.split([d, 2 * d]), self.qkv.bias.split([d, 2 * d])
-        q = F.linear(self.norm1(x_q), w_q[0], w_kv[0])  # [M, D]
-        key, val = F.linear(self.norm1(x), w_q[1], w_kv[1]).chunk(2, dim=-1)  # [N, D] each
+        xn = self.norm1(x)
+        weight, bias = self.qkv.weight.split([d, 2 * d]), self.qkv.bias.split([d, 2 * d])
+        q = F.linear(xn if rows is None else xn[rows], weight[0], bias[0])  # [M, D]
+        key, val = F.linear(xn, weight[1], bias[1]).chunk(2, dim=-1)  # [N, D] each
         rel = (points[nbr_q] - points_q[:, None, :]) / scale_q[:, None, None]  # [M, k, 3]
         rel = torch.cat([rel, rel.norm(dim=-1, keepdim=True)], dim=-1)  # [M, k, 4]
         pe = self.pos(rel)  # [M, k, D]

@@ -100,28 +100,10 @@ class GaussianRefinementNetwork(nn.Module):
         assert is_context.shape == (n,), (is_context.shape, n)
         index = NeighbourIndex(g.means, c.knn, workers=c.knn_workers)
         partial = num_out is not None and num_out < n
-        if not partial:
-            nbr = index.query()  # [N, k]
-            first = None
+        if partial:
+            nbr, rows, first = self._receptive_fields(index, n, num_out)
         else:
-            # Receptive fields, last layer first: rows[l] are the tokens layer l must update,
-            # and `first` the tokens whose embedding they read. Neighbours are looked up only
-            # for those (the tree answers row by row); other rows of nbr are never read.
-            nbr = torch.zeros(n, index.k, dtype=torch.int64, device=g.means.device)
-            known = torch.zeros(n, dtype=torch.bool, device=g.means.device)
-
-            def lookup(r: torch.Tensor) -> None:
-                todo = r[~known[r]]
-                nbr[todo] = index.query(todo)
-                known[todo] = True
-
-            rows = [torch.arange(num_out, device=g.means.device)]
-            lookup(rows[0])
-            for _ in range(len(self.blocks) - 1):
-                rows.insert(0, torch.unique(nbr[rows[0]]))
-                lookup(rows[0])
-            first = torch.unique(nbr[rows[0]])
-            lookup(first)
+            nbr, rows, first = index.query(), [None] * len(self.blocks), None  # [N, k]
         sel = (lambda t: t) if first is None else (lambda t: t[first])
         scale_sel = neighbour_scale(g.means, sel(nbr), first)  # [N] or [|first|]
         quat = sel(g.quats)
@@ -140,17 +122,42 @@ class GaussianRefinementNetwork(nn.Module):
             dim=-1,
         )  # [N or |first|, 15]
         x = self.embed(torch.cat([sel(g.features), extra], dim=-1))  # [N or |first|, D]
-        if not partial:
-            for block in self.blocks:
-                x = block(x, g.means, nbr, scale_sel)
-        else:
+        scale = scale_sel
+        if partial:
+            # Full-size rows; only those at `first` are ever read by the first layer.
             scale = torch.ones(n, dtype=g.means.dtype, device=g.means.device).index_copy(0, first, scale_sel)
             x = torch.zeros(n, x.shape[1], dtype=x.dtype, device=x.device).index_copy(0, first, x)
-            for block, r in zip(self.blocks, rows):
-                x = x.index_copy(0, r, block(x, g.means, nbr, scale, rows=r))
+        for block, r in zip(self.blocks, rows):
+            y = block(x, g.means, nbr, scale, rows=r)
+            x = y if r is None else x.index_copy(0, r, y)
+        if partial:
             x = x[:num_out]
         x = self.norm(x)
         return self.head(x), self.feature_head(x)
+
+    def _receptive_fields(self, index: NeighbourIndex, n: int, num_out: int) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+        """What the first num_out of n tokens' outputs depend on, last layer first.
+
+        Returns nbr [n, k] (filled only for the rows looked up; the tree answers row by row
+        and no other row is ever read), rows (per layer, [R_l] int64: the tokens that layer
+        must update; the last is arange(num_out)) and first ([R_0]: the tokens whose
+        embedding the first layer reads).
+        """
+        dev = index.device
+        nbr = torch.zeros(n, index.k, dtype=torch.int64, device=dev)
+        known = torch.zeros(n, dtype=torch.bool, device=dev)
+
+        def lookup(r: torch.Tensor) -> torch.Tensor:
+            todo = r[~known[r]]
+            nbr[todo] = index.query(todo)
+            known[todo] = True
+            return r
+
+        rows = [lookup(torch.arange(num_out, device=dev))]
+        for _ in range(len(self.blocks) - 1):
+            rows.insert(0, lookup(torch.unique(nbr[rows[0]])))
+        first = lookup(torch.unique(nbr[rows[0]]))
+        return nbr, rows, first
 
     def forward(self, g: Gaussians, is_new: torch.Tensor, context: Gaussians | None = None) -> Gaussians:
         """Refine N Gaussians. g: N Gaussians; is_new: [N] bool (inserted this frame);
