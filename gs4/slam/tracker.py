@@ -11,7 +11,9 @@ The SLAM system calls :meth:`Tracker.track` once per frame, in order. Two tracke
   camera distance and viewing angle): a candidate edge is kept when the registration
   finds enough correspondences (``info[5, 5] / (W * H)`` of Open3D's information matrix,
   the fraction of pixels with a correspondence) and moves the current estimate by no more
-  than the drift plausible over the path between the two keyframes. An accepted edge to a keyframe at
+  than the drift plausible over the path between the two keyframes; a loop-closure
+  candidate must also pass a forward-backward check (registering the old keyframe back
+  onto the new one lands on the same relative pose). An accepted edge to a keyframe at
   least ``loop_min_keyframe_gap`` keyframes back is a loop closure. The pose graph over
   keyframes (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``) is solved
   after every accepted loop closure and, once there are more than
@@ -139,6 +141,16 @@ class TrackerConfig:
     loop_max_correction_deg: float = 1.0
     loop_correction_per_m: float = 0.03
     loop_correction_deg_per_m: float = 1.0
+    #: Forward-backward check of every loop-closure candidate (``loop_min_keyframe_gap`` or
+    #: more keyframes back): the old keyframe is registered back onto the new one, starting
+    #: from the inverse of the forward result, and the edge is dropped when the two disagree
+    #: by more than either bound (a wrong local minimum of the dense odometry is rarely the
+    #: same from both sides; 0 and 0 switch the check off). Measured on training seeds 20-23
+    #: (320x240): right edges disagree by 0.16 cm / 0.05 degrees (median), the wrong loop
+    #: closures of seed 23 (3-9 cm, 1.2-3.4 degrees off) by 1.0-9.9 cm and 0.46-4.6 degrees.
+    #: ATE over training seeds 20-27 without -> with the check: see docs/tracking.md.
+    edge_max_fb_error_m: float = 0.0075
+    edge_max_fb_error_deg: float = 0.3
     #: Global pose-graph optimisation after every new keyframe once there are more than
     #: this many keyframes (and after every accepted loop closure regardless).
     pose_graph_min_keyframes: int = 25
@@ -255,6 +267,10 @@ def _validate_config(config: TrackerConfig) -> None:
         v = getattr(config, name)
         if not v > 0:
             raise ConfigError(f"tracker.{name}: must be positive, got {v!r}")
+    for name in ("edge_max_fb_error_m", "edge_max_fb_error_deg"):
+        v = getattr(config, name)
+        if not v >= 0:
+            raise ConfigError(f"tracker.{name}: must be >= 0 (0 = no forward-backward check), got {v!r}")
     for name in ("min_valid_depth_fraction", "min_fitness", "min_usable_fitness", "min_fitness_floor", "keyframe_fitness_drop", "edge_min_overlap"):
         v = getattr(config, name)
         if not 0.0 <= v <= 1.0:
@@ -704,6 +720,17 @@ class Open3DTracker(Tracker):
             )
         return _Registration(T, fitness, True, "")
 
+    def _consistent_backwards(self, view: _View, cand: _Keyframe, T_cand_view: np.ndarray) -> bool:
+        """Whether registering ``cand`` back onto ``view`` (from inv(T_cand_view) [4, 4]) lands on the same pose."""
+        cfg = self.config
+        if cfg.edge_max_fb_error_m <= 0 and cfg.edge_max_fb_error_deg <= 0:
+            return True
+        back = self._register(cand.view, view.image, np.linalg.inv(T_cand_view), self._kf_criteria)
+        if not back.ok:
+            return False
+        dt, dr = pose_change(np.eye(4), back.T_target_source @ T_cand_view)
+        return (cfg.edge_max_fb_error_m <= 0 or dt <= cfg.edge_max_fb_error_m) and (cfg.edge_max_fb_error_deg <= 0 or dr <= cfg.edge_max_fb_error_deg)
+
     def _information(self, source_depth: Any, target_depth: Any, T_target_source: np.ndarray) -> np.ndarray:
         o3c = self._o3c
         info = self._o3od.compute_odometry_information_matrix(
@@ -771,8 +798,11 @@ class Open3DTracker(Tracker):
             cinfo = self._information(depth_img, cand.depth, reg.T_target_source)
             if self._overlap(cinfo) < cfg.edge_min_overlap:
                 continue
+            is_loop = new_pos - cand_pos >= cfg.loop_min_keyframe_gap
+            if is_loop and not self._consistent_backwards(view, cand, reg.T_target_source):
+                continue
             self._edges.append(_Edge(new_pos, cand_pos, reg.T_target_source, cinfo, True))
-            if new_pos - cand_pos >= cfg.loop_min_keyframe_gap:
+            if is_loop:
                 loops.append((i, cand.frame_index))
         self._loop_closures.extend(loops)
         timings["loop_closure"] = timings.get("loop_closure", 0.0) + time.perf_counter() - t0

@@ -87,6 +87,29 @@ def test_revisit_closes_a_loop_and_reports_corrections(icl_frames):
     assert 100 * ate_rmse(est, np.stack([ref[i] for i in sorted(traj)])) < 3.0
 
 
+def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_frames):
+    """A candidate edge is kept only when registering back from its inverse lands on it."""
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames[:20]:
+        assert tracker.track(f).ok
+    assert len(tracker._keyframes) >= 2
+    old, new = tracker._keyframes[0], tracker._keyframes[-1]
+    T_init = np.linalg.inv(old.T_world_camera) @ new.T_world_camera
+    reg = tracker._register(new.view, old.image, T_init, tracker._kf_criteria)
+    assert reg.ok
+    assert tracker._consistent_backwards(new.view, old, reg.T_target_source)
+    # The same edge 3 cm and 2 degrees off (what a wrong local minimum gives): registering
+    # back converges to the right pose, so the two directions disagree.
+    from gs4.camera import se3_exp
+    import torch
+
+    wrong = reg.T_target_source @ se3_exp(torch.tensor([0.03, -0.01, 0.0, 0.0, 0.035, 0.0], dtype=torch.float64)).numpy()
+    assert not tracker._consistent_backwards(new.view, old, wrong)
+    # Switched off, nothing is checked.
+    tracker.config = dataclasses.replace(tracker.config, edge_max_fb_error_m=0.0, edge_max_fb_error_deg=0.0)
+    assert tracker._consistent_backwards(new.view, old, wrong)
+
+
 def test_frame_without_depth_is_reported_and_tracking_recovers(icl_frames):
     tracker = make_tracker(TrackerConfig())
     for f in icl_frames[:5]:
@@ -205,7 +228,8 @@ def test_frames_must_come_once_and_with_one_camera(icl_frames):
 
 @pytest.mark.parametrize(
     "overrides, key",
-    [({"keyframe_translation_m": -0.1}, "keyframe_translation_m"), ({"min_fitness": 1.5}, "min_fitness"), ({"iterations": ()}, "iterations")],
+    [({"keyframe_translation_m": -0.1}, "keyframe_translation_m"), ({"min_fitness": 1.5}, "min_fitness"), ({"iterations": ()}, "iterations"),
+     ({"edge_max_fb_error_deg": -1.0}, "edge_max_fb_error_deg")],
 )
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):
