@@ -148,7 +148,7 @@ class TrackerConfig:
     #: same from both sides; 0 and 0 switch the check off). Measured on training seeds 20-23
     #: (320x240): right edges disagree by 0.16 cm / 0.05 degrees (median), the wrong loop
     #: closures of seed 23 (3-9 cm, 1.2-3.4 degrees off) by 1.0-9.9 cm and 0.46-4.6 degrees.
-    #: ATE over training seeds 20-27 without -> with the check: see docs/tracking.md.
+    #: ATE over training seeds 20-27 without / with the check: README, "Tracking".
     edge_max_fb_error_m: float = 0.0075
     edge_max_fb_error_deg: float = 0.3
     #: Global pose-graph optimisation after every new keyframe once there are more than
