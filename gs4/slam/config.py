@@ -73,6 +73,9 @@ class SystemConfig:
     semantics: bool = True
     #: Run the few-iteration optimisation after every new keyframe too (not only after pose corrections).
     optimise_on_keyframes: bool = True
+    #: ... and at least every this many frames since the last run (0 = only on keyframes and
+    #: corrections), so that a slow camera, which makes few keyframes, still gets its map optimised.
+    optimise_every_frames: int = 0
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -85,6 +88,8 @@ class SystemConfig:
     def __post_init__(self) -> None:
         if self.stage not in (2, 3, 4):
             raise ConfigError(f"stage: expected 2, 3 or 4, got {self.stage}")
+        if self.optimise_every_frames < 0:
+            raise ConfigError(f"optimise_every_frames: expected >= 0 (0 = off), got {self.optimise_every_frames}")
         if self.num_threads < 1:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
         if self.eval.every < 1:

@@ -122,6 +122,8 @@ class SLAMSystem:
         torch.set_num_threads(config.num_threads)
         self._stage = config.stage
         self.opt_iterations = config.optimiser.iterations
+        #: Frame index of the last optimisation run (for ``optimise_every_frames``).
+        self._last_optimised_frame = -1
         self._build()
 
     # -- construction ------------------------------------------------------------------
@@ -259,9 +261,12 @@ class SLAMSystem:
             from gs4.slam.optimiser import needs_optimisation
 
             trigger = needs_optimisation(track.correction_sizes, cfg.optimiser) or (cfg.optimise_on_keyframes and track.is_keyframe)
+            every = cfg.optimise_every_frames
+            trigger = trigger or (every > 0 and frame.index - self._last_optimised_frame >= every)
             if trigger:
                 report = self._optimise(self.opt_iterations, track.correction_sizes, current=frame.index)
                 opt_iters = report.iterations
+                self._last_optimised_frame = frame.index
                 timings["optimisation"] = report.seconds
                 touched.append(report.touched_frame_ids)
                 corrected = sorted(set(corrected) | set(report.frames) - {frame.index})

@@ -66,6 +66,16 @@ def test_snapshot_render_stage_switch_and_optimise_now():
     assert after.shape == before.shape and not np.allclose(after, before)
 
 
+def test_optimise_every_frames_runs_the_optimisation_on_a_schedule():
+    system, seq = _system(**{"optimiser.iterations": 1, "optimise_on_keyframes": False, "optimise_every_frames": 2})
+    ran = [system.step(seq[i]).optimised_iterations for i in range(6)]
+    assert ran == [0, 1, 0, 1, 0, 1]
+    system, seq = _system(**{"optimiser.iterations": 1, "optimise_on_keyframes": False})
+    assert [system.step(seq[i]).optimised_iterations for i in range(4)] == [0, 0, 0, 0]
+    with pytest.raises(Exception, match="optimise_every_frames"):
+        _system(optimise_every_frames=-1)
+
+
 def test_keyframes_are_kept_compact_for_the_optimisation():
     """Kept keyframes hold 8-bit colour and no labels (a quarter of a Frame's bytes) and come back as Frames."""
     from gs4.slam.system import _KeptFrame
