@@ -7,7 +7,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 
+from gs4.camera import se3_exp
 from gs4.data import open_sequence
 from gs4.errors import ConfigError, TrackingError
 from gs4.metrics import ate_rmse
@@ -100,9 +102,6 @@ def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_fra
     assert tracker._consistent_backwards(new.view, old, reg.T_target_source)
     # The same edge 3 cm and 2 degrees off (what a wrong local minimum gives): registering
     # back converges to the right pose, so the two directions disagree.
-    from gs4.camera import se3_exp
-    import torch
-
     wrong = reg.T_target_source @ se3_exp(torch.tensor([0.03, -0.01, 0.0, 0.0, 0.035, 0.0], dtype=torch.float64)).numpy()
     assert not tracker._consistent_backwards(new.view, old, wrong)
     # Switched off, nothing is checked.
