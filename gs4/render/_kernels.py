@@ -103,13 +103,15 @@ def pixel_bounds(means2d, conics, opacities, depths, valid, n_gauss, width, heig
 
 
 @njit(parallel=True, cache=True)
-def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
-    """Gaussian lists per tile (a parallel counting sort by tile, in Gaussian order).
+def bin_tiles(bounds, order, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
+    """Gaussian lists per tile (a parallel counting sort by tile, stable in ``order``).
 
-    bounds [G, 4]. Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64
-    (values g): tile t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]], in
-    increasing g. The G Gaussians are split into n_chunks runs counted and filled in
-    parallel; each run writes its own slot range of every tile.
+    bounds [G, 4]; order [G] int64, a permutation of the G = V * N (view, Gaussian) indices.
+    Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64 (values g): tile
+    t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]], in the order they
+    appear in ``order`` (``depth_order`` gives front to back, so no per-tile sort is
+    needed). ``order`` is split into n_chunks runs counted and filled in parallel; each
+    run writes its own slot range of every tile.
     """
     n_all = n_views * n_gauss
     n_tiles = tiles_x * tiles_y
@@ -117,7 +119,8 @@ def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
     chunk = (n_all + n_chunks - 1) // n_chunks
     counts = np.zeros((n_chunks, n_slots), np.int64)
     for ch in prange(n_chunks):
-        for g in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+        for k in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+            g = order[k]
             if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
                 continue
             base = (g // n_gauss) * n_tiles
@@ -135,7 +138,8 @@ def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
     tile_start[n_slots] = total
     pair_gauss = np.empty(total, np.int64)
     for ch in prange(n_chunks):
-        for g in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+        for k in range(ch * chunk, min((ch + 1) * chunk, n_all)):
+            g = order[k]
             if bounds[g, 0] > bounds[g, 1] or bounds[g, 2] > bounds[g, 3]:
                 continue
             base = (g // n_gauss) * n_tiles
@@ -147,28 +151,30 @@ def bin_tiles(bounds, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
     return tile_start, pair_gauss
 
 
+def depth_order(depths, n_views, n_gauss):
+    """[V * N] int64: the (view, Gaussian) indices g = v * N + n, view by view, each view's
+    front to back by depth (stable: ties keep Gaussian order). depths [V * N]; entries of
+    Gaussians that are not drawn may hold anything (bin_tiles skips them)."""
+    order = np.empty(n_views * n_gauss, np.int64)
+    for v in range(n_views):
+        d = np.nan_to_num(depths[v * n_gauss:(v + 1) * n_gauss], nan=np.inf)
+        order[v * n_gauss:(v + 1) * n_gauss] = np.argsort(d, kind="stable") + v * n_gauss
+    return order
+
+
 @njit(parallel=True, cache=True)
-def sort_tiles(tile_start, pair_gauss, packed, colors, n_gauss, pair_data, pair_colors):
-    """Sort each tile's list front to back by depth (stable: ties keep Gaussian order) and
-    copy each pair's Gaussian record and colours: pair_data [n_pairs, 12] =
+def gather_pairs(tile_start, pair_gauss, packed, colors, n_gauss, pair_data, pair_colors):
+    """Copy each pair's Gaussian record and colours: pair_data [n_pairs, 12] =
     packed[pair_gauss], pair_colors [n_pairs, D] = colors[pair_gauss % N], so the
     compositing kernels stream through memory instead of jumping around it."""
     for t in prange(tile_start.shape[0] - 1):
-        s = tile_start[t]
-        e = tile_start[t + 1]
-        seg = pair_gauss[s:e].copy()
-        keys = np.empty(e - s, np.float64)
-        for k in range(e - s):
-            keys[k] = packed[seg[k], 6]
-        order = np.argsort(keys, kind="mergesort")
-        for k in range(e - s):
-            g = seg[order[k]]
-            pair_gauss[s + k] = g
+        for k in range(tile_start[t], tile_start[t + 1]):
+            g = pair_gauss[k]
             for f in range(packed.shape[1]):
-                pair_data[s + k, f] = packed[g, f]
+                pair_data[k, f] = packed[g, f]
             n = g % n_gauss
             for f in range(colors.shape[1]):
-                pair_colors[s + k, f] = colors[n, f]
+                pair_colors[k, f] = colors[n, f]
 
 
 @njit(inline="always")
@@ -236,7 +242,7 @@ def rasterize_forward(
 ):
     """Front-to-back compositing of every tile.
 
-    pair_data [n_pairs, 12] and pair_colors [n_pairs, D] from sort_tiles.
+    pair_data [n_pairs, 12] and pair_colors [n_pairs, D] from gather_pairs.
     Writes out_colors [V, H, W, D], out_depths [V, H, W]
     (sum of w z), out_T [V, H, W] final transmittance, out_last [V, H, W] int64 (pair
     index of the last contributing Gaussian, -1 if none) and tile_pairs [V * T] int64

@@ -60,13 +60,14 @@ class _Frame:
             self.means2d, self.conics, opacities, self.depths, self.valid, n_gauss, width, height,
             self.bounds, self.packed,
         )
+        order = _kernels.depth_order(self.depths, n_views, n_gauss)
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
-            self.bounds, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y, BIN_CHUNKS
+            self.bounds, order, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y, BIN_CHUNKS
         )
         n_pairs = self.pair_gauss.shape[0]
         self.pair_data = np.empty((n_pairs, self.packed.shape[1]), dtype)
         self.pair_colors = np.empty((n_pairs, colors.shape[1]), colors.dtype)
-        _kernels.sort_tiles(
+        _kernels.gather_pairs(
             self.tile_start, self.pair_gauss, self.packed, colors, n_gauss, self.pair_data, self.pair_colors
         )
 
