@@ -8,7 +8,8 @@ so that the held-out figures stay unbiased.
     python benchmarks/tracking_dev.py --seeds 23 --edges            # per-edge errors against ground truth
     python benchmarks/tracking_dev.py --seeds 20 --variant fb-off edge_max_fb_error_m=0 edge_max_fb_error_deg=0
 
-Prints, per seed and variant, ATE RMSE (cm, rigid alignment) and keyframe / loop counts;
+Prints, per seed and variant, ATE RMSE (cm, rigid alignment), keyframe / loop counts and
+the tracker's mean time per frame (everything ``track`` does, loop closure included);
 with ``--edges``, the error of each odometry and candidate edge's relative pose against
 ground truth (cm, degrees) and the worst ones.
 """
@@ -68,15 +69,19 @@ def main() -> int:
         variants[name] = over
     base = TrackerConfig(method="hybrid")
     results: dict[str, list[float]] = {v: [] for v in variants}
+    times: dict[str, list[float]] = {v: [] for v in variants}
     for seed in args.seeds:
         frames = bench.load_frames(f"synthetic:seed={seed},frames={args.frames}", args.width, args.height, args.frames)
         for name, over in variants.items():
             tracker = make_tracker(dataclasses.replace(base, **over))
+            ms = []
             for f in frames:
-                tracker.track(f)
+                ms.append(1000.0 * tracker.track(f).timings.get("total", 0.0))
             ate = bench.ate_cm(tracker.trajectory(), frames)
             results[name].append(ate)
-            print(f"seed {seed} {name}: ATE {ate:.3f} cm, {len(tracker.keyframe_indices)} keyframes, {len(tracker.loop_closures)} loop closures", flush=True)
+            times[name].append(float(np.mean(ms)))
+            print(f"seed {seed} {name}: ATE {ate:.3f} cm, {len(tracker.keyframe_indices)} keyframes, {len(tracker.loop_closures)} loop closures, "
+                  f"{np.mean(ms):.1f} ms/frame (load {os.getloadavg()[0]:.1f})", flush=True)
             if args.edges:
                 errs = edge_errors(tracker, frames)
                 for kind in ("odometry", "candidate"):
@@ -86,7 +91,8 @@ def main() -> int:
                 for kind, a, b, dt, dr in sorted(errs, key=lambda x: -x[3])[:8]:
                     print(f"    {kind} {a} -> {b}: {dt:.2f} cm {dr:.2f} deg")
     for name, v in results.items():
-        print(f"{name}: mean ATE {np.mean(v):.3f} cm, median {np.median(v):.3f} over seeds {args.seeds}: {[round(x, 3) for x in v]}")
+        print(f"{name}: mean ATE {np.mean(v):.3f} cm, median {np.median(v):.3f}, {np.mean(times[name]):.1f} ms/frame over seeds {args.seeds}: "
+              f"{[round(x, 3) for x in v]}")
     return 0
 
 

@@ -76,3 +76,19 @@ def test_dump_and_reload_round_trip_and_overrides(tmp_path):
     assert load_config(tmp_path / "resolved.yaml", Outer) == cfg
     with pytest.raises(ConfigError, match="unknown key 'inner.nope'"):
         with_overrides(cfg, {"inner.nope": 1})
+
+
+def test_every_shipped_system_config_loads():
+    """Each static_configs/*.yaml that is not a training config is a valid system config."""
+    from pathlib import Path
+
+    from gs4.slam.config import load_system_config
+    from gs4.slam.tracker import make_tracker
+
+    configs = sorted(p for p in (Path(__file__).resolve().parents[1] / "static_configs").glob("*.yaml") if not p.name.startswith("train_"))
+    assert len(configs) >= 5, configs
+    for path in configs:
+        cfg = load_system_config(path)
+        make_tracker(cfg.tracker)  # the tracker validates its own settings
+    fast = load_system_config(configs[0].parent / "gs4_fast_tracking.yaml").tracker
+    assert fast.keyframe_scale == 2 and fast.loop_cooldown_keyframes == 2 and tuple(fast.iterations) == (10, 5, 2)

@@ -84,8 +84,27 @@ class TrackerConfig:
     #: Iterations per level (coarse to fine) for registrations to earlier keyframes
     #: (nearby and loop-closure candidates, whose initial guess carries the drift).
     keyframe_iterations: tuple[int, ...] = (20, 10, 5)
-    #: Re-register a new keyframe to the previous one from the tracking estimate with these
-    #: iterations per level (0 skips a level); empty keeps the tracking estimate.
+    #: A pyramid level stops early once one iteration changes both the inlier RMSE and the
+    #: inlier fraction by less than this relative amount (Open3D's default, 1e-6, runs
+    #: every iteration).
+    convergence_relative_change: float = 1e-6
+    #: Frame-to-keyframe tracking (and its fallback to the previous frame) registers every
+    #: ``track_scale``-th pixel in both directions (1: all pixels; 2: a quarter of them).
+    #: 2 is not the default: on training seeds 20-27 (320x240) it cut the tracker's time by
+    #: about a third but raised ATE on 7 of 8 seeds (seed 24: 2.1 -> 8.4 cm), also with a
+    #: full-resolution refinement of every frame. The speed-ups that kept accuracy better
+    #: (``keyframe_scale``, ``loop_cooldown_keyframes``, 2 finest iterations) are collected in
+    #: static_configs/gs4_fast_tracking.yaml; README, "Tracking", has the figures.
+    track_scale: int = 1
+    #: With ``track_scale`` > 1, the subsampled estimate is then refined at full resolution
+    #: with these iterations per level (coarse to fine; 0 skips a level; empty: not refined).
+    track_refine_iterations: tuple[int, ...] = ()
+    #: Registrations to earlier keyframes (candidates and their backward check) likewise.
+    keyframe_scale: int = 1
+    #: Re-register at full resolution, from their estimate, with these iterations per level
+    #: (coarse to fine, 0 skips a level): every new keyframe's edge to the previous keyframe,
+    #: and, when ``keyframe_scale`` > 1, every candidate edge that passed its tests at that
+    #: scale. Empty keeps the estimates.
     edge_refine_iterations: tuple[int, ...] = ()
     #: Depth beyond this (metres) is ignored by the odometry (the Kinect-like sensor of the
     #: synthetic scenes reaches 4-6 m; with 4.0, held-out seed 1000002 facing a far wall kept
@@ -130,6 +149,9 @@ class TrackerConfig:
     #: Registrations tried per new keyframe against old (loop) and recent (local) keyframes.
     loop_max_candidates: int = 2
     local_edges: int = 1
+    #: After a keyframe closed a loop, this many following keyframes try no loop candidates
+    #: (the region is already tied to the graph; their local edges are still tried).
+    loop_cooldown_keyframes: int = 0
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
     edge_min_overlap: float = 0.3
@@ -262,6 +284,7 @@ def _validate_config(config: TrackerConfig) -> None:
         "pose_graph_max_correction_m",
         "pnp_reprojection_px",
         "num_threads",
+        "convergence_relative_change",
     ]
     for name in positive:
         v = getattr(config, name)
@@ -279,10 +302,15 @@ def _validate_config(config: TrackerConfig) -> None:
         v = tuple(getattr(config, name))
         if not v or any((not isinstance(k, int)) or k <= 0 for k in v):
             raise ConfigError(f"tracker.{name}: must be a non-empty list of positive integers (coarse to fine), got {list(v)!r}")
-    v = tuple(config.edge_refine_iterations)
-    if any((not isinstance(k, int)) or k < 0 for k in v):
-        raise ConfigError(f"tracker.edge_refine_iterations: must be a list of integers >= 0 (coarse to fine; empty = keep the tracking estimate), got {list(v)!r}")
-    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "pose_graph_min_keyframes",
+    for name in ("edge_refine_iterations", "track_refine_iterations"):
+        v = tuple(getattr(config, name))
+        if any((not isinstance(k, int)) or k < 0 for k in v):
+            raise ConfigError(f"tracker.{name}: must be a list of integers >= 0 (coarse to fine; empty = keep the estimate), got {list(v)!r}")
+    for name in ("track_scale", "keyframe_scale"):
+        v = getattr(config, name)
+        if v not in (1, 2, 4):
+            raise ConfigError(f"tracker.{name}: must be 1, 2 or 4 (register every n-th pixel), got {v!r}")
+    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "loop_cooldown_keyframes", "pose_graph_min_keyframes",
                  "relocalise_candidates", "orb_features", "pnp_min_inliers"):
         v = getattr(config, name)
         if v < 0:
@@ -400,20 +428,31 @@ class _View:
     orb: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     hot: bool = True
     _o3d: tuple[Any, Any] | None = None
+    _o3d_scaled: dict[int, tuple[Any, Any]] = field(default_factory=dict)
 
-    def o3d(self) -> tuple[Any, Any]:
-        """(o3d.t.geometry.RGBDImage with Float32 colour and depth, the depth Image)."""
-        if self._o3d is not None:
-            return self._o3d
+    def o3d(self, scale: int = 1) -> tuple[Any, Any]:
+        """(o3d.t.geometry.RGBDImage with Float32 colour and depth, the depth Image) of every
+        ``scale``-th pixel in both directions (pixel (u, v) of the result is pixel
+        (scale * u, scale * v) of the frame, so its K is K with fx, fy, cx, cy / scale)."""
+        cached = self._o3d if scale == 1 else self._o3d_scaled.get(scale)
+        if cached is not None:
+            return cached
         import open3d.core as o3c
         import open3d.t.geometry as o3tg
 
-        depth = o3tg.Image(o3c.Tensor(self.depth_np))
+        d = self.depth_np if scale == 1 else np.ascontiguousarray(self.depth_np[::scale, ::scale])
+        depth = o3tg.Image(o3c.Tensor(d))
         # Point-to-plane reads only the depth; the colour slot then holds the same image.
-        color = o3tg.Image(o3c.Tensor(self.rgb.astype(np.float32) * np.float32(1.0 / 255.0))) if self.hybrid else depth
+        color = depth
+        if self.hybrid:
+            rgb = self.rgb if scale == 1 else self.rgb[::scale, ::scale]
+            color = o3tg.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) * np.float32(1.0 / 255.0)))
         out = (o3tg.RGBDImage(color, depth), depth)
         if self.hot:
-            self._o3d = out
+            if scale == 1:
+                self._o3d = out
+            else:
+                self._o3d_scaled[scale] = out
         return out
 
     @property
@@ -428,6 +467,7 @@ class _View:
         """No longer in every frame's use: drop the cached Open3D images."""
         self.hot = False
         self._o3d = None
+        self._o3d_scaled = {}
 
 
 @dataclass
@@ -488,9 +528,15 @@ class Open3DTracker(Tracker):
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
         self._method = o3od.Method.PointToPlane if config.method == "point_to_plane" else o3od.Method.Hybrid
         self._params = o3od.OdometryLossParams(config.depth_outlier_trunc, config.depth_huber_delta, config.intensity_huber_delta)
-        self._criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.iterations]
-        self._kf_criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.keyframe_iterations]
-        self._refine_criteria = [o3od.OdometryConvergenceCriteria(int(k)) for k in config.edge_refine_iterations]
+        rel = float(config.convergence_relative_change)
+
+        def criteria(iterations: tuple[int, ...]) -> list:
+            return [o3od.OdometryConvergenceCriteria(int(k), rel, rel) for k in iterations]
+
+        self._criteria = criteria(config.iterations)
+        self._kf_criteria = criteria(config.keyframe_iterations)
+        self._refine_criteria = criteria(config.edge_refine_iterations)
+        self._track_refine_criteria = criteria(config.track_refine_iterations)
         self.reset()
 
     def reset(self) -> None:
@@ -507,6 +553,7 @@ class Open3DTracker(Tracker):
         self._velocity = np.eye(4)  # T_prev_cur of the last good step
         self._velocity_valid = False
         self._loop_closures: list[tuple[int, int]] = []
+        self._last_loop_keyframe = -(10**9)  # keyframe position of the last loop closure
         self._num_pose_graph_solves = 0
 
     # -- public -----------------------------------------------------------------------
@@ -579,14 +626,14 @@ class Open3DTracker(Tracker):
         t0 = time.perf_counter()
         kf_pos = len(self._keyframes) - 1
         kf = self._keyframes[kf_pos]
-        reg = self._register(view, kf.image, np.linalg.inv(kf.T_world_camera) @ T_world_pred, self._criteria)
+        reg = self._track(view, kf.view, np.linalg.inv(kf.T_world_camera) @ T_world_pred)
         messages: list[str] = []
         loops: list[tuple[int, int]] = []
         before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
         promoted = recovered = False
         if not reg.ok and self._lost_streak == 0 and self._last_good != kf.frame_index:
             # Lost the keyframe: fall back to the previous frame and make it the keyframe.
-            reg_prev = self._register(view, self._last_view.image, np.linalg.inv(T_world_prev) @ T_world_pred, self._criteria)
+            reg_prev = self._track(view, self._last_view, np.linalg.inv(T_world_prev) @ T_world_pred)
             if reg_prev.ok:
                 messages.append(f"registration to keyframe {kf.frame_index} failed ({reg.why}); used frame {self._last_good}, now a keyframe")
                 msgs, lp = self._add_keyframe(self._last_good, self._last_view, timings)
@@ -693,15 +740,23 @@ class Open3DTracker(Tracker):
         timings["total"] = time.perf_counter() - t_start
         return TrackResult(np.array(T_guess, dtype=np.float64), False, message + "; tracking lost, pose is a prediction", False, timings=timings, frame_index=i)
 
-    def _register(self, source: _View, target: Any, T_init: np.ndarray, criteria: list) -> _Registration:
-        """Register the source view onto the target RGBDImage. T_init [4, 4] is T_target_source's initial guess."""
+    def _register(self, source: _View, target: _View, T_init: np.ndarray, criteria: list, scale: int = 1) -> _Registration:
+        """Register the source view onto the target view on every ``scale``-th pixel.
+
+        T_init [4, 4] is T_target_source's initial guess (metres, so it does not depend on
+        ``scale``); ``criteria`` holds one convergence criterion per pyramid level, coarse to fine.
+        """
         o3c, o3od = self._o3c, self._o3od
         cfg = self.config
         if not np.isfinite(T_init).all():
             return _Registration(np.eye(4), 0.0, False, "non-finite initial guess")
+        K = self._K
+        if scale != 1:
+            K = K.copy()
+            K[:2] /= float(scale)
         try:
             res = o3od.rgbd_odometry_multi_scale(
-                source.image, target, o3c.Tensor(self._K), o3c.Tensor(np.ascontiguousarray(T_init)),
+                source.o3d(scale)[0], target.o3d(scale)[0], o3c.Tensor(K), o3c.Tensor(np.ascontiguousarray(T_init)),
                 1.0, float(self.config.depth_max), criteria, self._method, self._params,
             )
         except RuntimeError as exc:  # Open3D raises when no correspondence is left
@@ -720,12 +775,20 @@ class Open3DTracker(Tracker):
             )
         return _Registration(T, fitness, True, "")
 
+    def _track(self, source: _View, target: _View, T_init: np.ndarray) -> _Registration:
+        """Frame tracking: registration at ``track_scale``, then the full-resolution refinement."""
+        cfg = self.config
+        reg = self._register(source, target, T_init, self._criteria, cfg.track_scale)
+        if reg.ok and cfg.track_scale > 1 and self._track_refine_criteria:
+            reg = self._register(source, target, reg.T_target_source, self._track_refine_criteria)
+        return reg
+
     def _consistent_backwards(self, view: _View, cand: _Keyframe, T_cand_view: np.ndarray) -> bool:
         """Whether registering ``cand`` back onto ``view`` (from inv(T_cand_view) [4, 4]) lands on the same pose."""
         cfg = self.config
         if cfg.edge_max_fb_error_m <= 0 and cfg.edge_max_fb_error_deg <= 0:
             return True
-        back = self._register(cand.view, view.image, np.linalg.inv(T_cand_view), self._kf_criteria)
+        back = self._register(cand.view, view, np.linalg.inv(T_cand_view), self._kf_criteria, cfg.keyframe_scale)
         if not back.ok:
             return False
         dt, dr = pose_change(np.eye(4), back.T_target_source @ T_cand_view)
@@ -767,7 +830,7 @@ class Open3DTracker(Tracker):
         T_prev_new = rec.T_keyframe_camera
         messages: list[str] = []
         # Odometry edge: the tracking estimate, optionally re-registered from it.
-        reg = self._register(view, prev.image, T_prev_new, self._refine_criteria) if self._refine_criteria else None
+        reg = self._register(view, prev.view, T_prev_new, self._refine_criteria) if self._refine_criteria else None
         if reg is not None and reg.ok:
             ddt, ddr = pose_change(T_prev_new, reg.T_target_source)
             if ddt < cfg.loop_max_correction_m and ddr < cfg.loop_max_correction_deg:
@@ -786,9 +849,14 @@ class Open3DTracker(Tracker):
         for cand_pos in self._candidates(new_pos, prev_pos):
             cand = self._keyframes[cand_pos]
             T_init = np.linalg.inv(cand.T_world_camera) @ T_world_new
-            reg = self._register(view, cand.image, T_init, self._kf_criteria)
+            reg = self._register(view, cand.view, T_init, self._kf_criteria, cfg.keyframe_scale)
             if not reg.ok:
                 continue
+            if cfg.keyframe_scale > 1 and self._refine_criteria:
+                fine = self._register(view, cand.view, reg.T_target_source, self._refine_criteria)
+                if not fine.ok:
+                    continue
+                reg = fine
             ddt, ddr = pose_change(T_init, reg.T_target_source)
             travelled = path - cand.path_length
             if ddt > cfg.loop_max_correction_m + cfg.loop_correction_per_m * travelled:
@@ -805,6 +873,8 @@ class Open3DTracker(Tracker):
             if is_loop:
                 loops.append((i, cand.frame_index))
         self._loop_closures.extend(loops)
+        if loops:
+            self._last_loop_keyframe = new_pos
         timings["loop_closure"] = timings.get("loop_closure", 0.0) + time.perf_counter() - t0
         if loops:
             messages.append("loop closure with keyframe(s) " + ", ".join(str(b) for _, b in loops))
@@ -921,7 +991,7 @@ class Open3DTracker(Tracker):
             if guess is not None:
                 inits.append(("ORB + PnP", guess))
             for how, T_init in inits:
-                reg = self._register(view, kf.image, T_init, self._kf_criteria)
+                reg = self._register(view, kf.view, T_init, self._kf_criteria)
                 if not reg.ok:
                     continue
                 n = self._reprojection_inliers(xyz_k, uv_c, reg.T_target_source)
@@ -948,7 +1018,8 @@ class Open3DTracker(Tracker):
             (loop if new_pos - p >= cfg.loop_min_keyframe_gap else local).append((score, p))
         local.sort()
         loop.sort()
-        return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop[: cfg.loop_max_candidates]]
+        n_loop = 0 if new_pos - self._last_loop_keyframe <= cfg.loop_cooldown_keyframes else cfg.loop_max_candidates
+        return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop[:n_loop]]
 
     def _optimise_pose_graph(self, i: int) -> str:
         """Solve the keyframe pose graph and apply it when it converged; returns a message."""

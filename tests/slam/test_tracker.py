@@ -97,7 +97,7 @@ def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_fra
     assert len(tracker._keyframes) >= 2
     old, new = tracker._keyframes[0], tracker._keyframes[-1]
     T_init = np.linalg.inv(old.T_world_camera) @ new.T_world_camera
-    reg = tracker._register(new.view, old.image, T_init, tracker._kf_criteria)
+    reg = tracker._register(new.view, old.view, T_init, tracker._kf_criteria)
     assert reg.ok
     assert tracker._consistent_backwards(new.view, old, reg.T_target_source)
     # The same edge 3 cm and 2 degrees off (what a wrong local minimum gives): registering
@@ -107,6 +107,41 @@ def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_fra
     # Switched off, nothing is checked.
     tracker.config = dataclasses.replace(tracker.config, edge_max_fb_error_m=0.0, edge_max_fb_error_deg=0.0)
     assert tracker._consistent_backwards(new.view, old, wrong)
+
+
+def test_subsampled_registration_agrees_with_full_resolution(icl_frames):
+    """Registering every 2nd pixel (K scaled to match) lands where full resolution does."""
+    tracker = make_tracker(TrackerConfig())
+    for f in icl_frames[:9]:
+        assert tracker.track(f).ok
+    a, b = tracker._last_view, tracker._keyframes[0].view
+    T_ref = np.linalg.inv(icl_frames[0].T_world_camera) @ icl_frames[8].T_world_camera  # [4, 4] T_b_a, 20 cm / 6 deg
+    # Start 2 cm and 1 degree off, the drift a keyframe candidate carries.
+    T_init = T_ref @ se3_exp(torch.tensor([0.015, -0.01, 0.0, 0.0, 0.0175, 0.0], dtype=torch.float64)).numpy()
+    full = tracker._register(a, b, T_init, tracker._kf_criteria)
+    half = tracker._register(a, b, T_init, tracker._kf_criteria, scale=2)
+    assert full.ok and half.ok
+    assert a.o3d(2)[1].rows == H // 2 and a.o3d(2)[1].columns == W // 2
+    for reg in (full, half):
+        dt, dr = pose_change(T_ref, reg.T_target_source)
+        assert dt < 0.012 and dr < 0.8, (dt, dr)
+
+
+def test_scaled_tracking_with_cooldown_closes_fewer_loops_and_stays_accurate(icl_frames):
+    """track_scale / keyframe_scale 2 with full-resolution edge refinement tracks the revisit
+    walk, and a long loop cooldown leaves exactly one keyframe that closes loops."""
+    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    cfg = TrackerConfig(track_scale=2, keyframe_scale=2, edge_refine_iterations=(2,), loop_cooldown_keyframes=1000)
+    tracker = make_tracker(cfg)
+    results = [tracker.track(f) for f in walk]
+    assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+    closing = {new for r in results for new, _ in r.loop_closures}
+    assert len(closing) == 1, closing
+    traj = tracker.trajectory()
+    est = np.stack([traj[i] for i in sorted(traj)])
+    assert 100 * ate_rmse(est, np.stack([walk[i].T_world_camera for i in sorted(traj)])) < 3.0
+    with pytest.raises(ConfigError, match="tracker.track_scale"):
+        make_tracker(TrackerConfig(track_scale=3))
 
 
 def test_frame_without_depth_is_reported_and_tracking_recovers(icl_frames):
