@@ -51,8 +51,9 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--variant", nargs="+", action="append", default=[], metavar=("NAME", "KEY=VALUE"),
-                    help="a named variant with tracker overrides (repeatable); 'default' is always run")
+                    help="a named variant with tracker overrides (repeatable); 'default' runs too unless --skip-default")
     ap.add_argument("--edges", action="store_true", help="print the accuracy of the pose-graph edges")
+    ap.add_argument("--skip-default", action="store_true", help="run only the named variants")
     args = ap.parse_args()
     for s in args.seeds:
         if s >= 1_000_000:
@@ -67,6 +68,8 @@ def main() -> int:
                 ap.error(f"--variant {name}: expected KEY=VALUE with a TrackerConfig key, got {item!r}")
             over[key] = yaml.safe_load(value)
         variants[name] = over
+    if args.skip_default and len(variants) > 1:
+        del variants["default"]
     base = TrackerConfig(method="hybrid")
     results: dict[str, list[float]] = {v: [] for v in variants}
     times: dict[str, list[float]] = {v: [] for v in variants}

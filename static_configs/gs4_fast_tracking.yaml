@@ -2,7 +2,8 @@
 # at full resolution with 2 iterations), no loop candidates for 2 keyframes after a loop
 # closure, and 2 instead of 3 finest-level iterations per frame. On training seeds 20-27
 # (320x240) it took 69 against 111 ms/frame for the default tracker and changed mean /
-# median ATE from 2.47 / 0.63 to 2.44 / 0.75 cm (README, "Tracking").
+# median ATE from 2.47 / 0.63 to 2.44 / 0.75 cm. On held-out seeds 1000001 / 1000002 it
+# misses the 1.0 cm ATE target (1.04 / 1.05 cm) that the default meets (README, "Tracking").
 base: base.yaml
 tracker:
   iterations: [10, 5, 2]

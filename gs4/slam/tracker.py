@@ -90,10 +90,10 @@ class TrackerConfig:
     convergence_relative_change: float = 1e-6
     #: Frame-to-keyframe tracking (and its fallback to the previous frame) registers every
     #: ``track_scale``-th pixel in both directions (1: all pixels; 2: a quarter of them).
-    #: 2 is not the default: on training seeds 20-27 (320x240) it cut the tracker's time by
-    #: about a third but raised ATE on 7 of 8 seeds (seed 24: 2.1 -> 8.4 cm), also with a
-    #: full-resolution refinement of every frame. The speed-ups that kept accuracy better
-    #: (``keyframe_scale``, ``loop_cooldown_keyframes``, 2 finest iterations) are collected in
+    #: 2 is not the default: on training seeds 20-26 (320x240) it cut the tracker's time by
+    #: about a third but raised ATE on 6 of 7 seeds (seed 24: 2.1 -> 8.4 cm), also with a
+    #: full-resolution iteration after it on every frame. The speed-ups that kept accuracy
+    #: better (``keyframe_scale``, ``loop_cooldown_keyframes``, 2 finest iterations) are in
     #: static_configs/gs4_fast_tracking.yaml; README, "Tracking", has the figures.
     track_scale: int = 1
     #: With ``track_scale`` > 1, the subsampled estimate is then refined at full resolution
