@@ -31,7 +31,10 @@ def test_python_m_app_serves_and_stops_on_ctrl_c(tmp_path):
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"<html" in response.read(2000).lower()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0
+        # The worker finishes its current step before the process exits; on a fresh clone
+        # that step can be the first numba compile of the rasteriser (44-51 s on the
+        # 2026-12-17 CI-like box, more under load), so 60 s was too tight there.
+        assert proc.wait(timeout=240) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
