@@ -14,7 +14,8 @@ import urllib.request
 def test_python_m_app_serves_and_stops_on_ctrl_c(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("base: base.yaml\ntracker: {kind: gt}\npredictor: {kind: baseline}\nrefine: false\n")
-    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    # PYTHONFAULTHANDLER: a hung app dumps every thread's stack on SIGABRT (see below).
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", PYTHONFAULTHANDLER="1")
     cmd = [sys.executable, "-m", "app", "--data", "synthetic:seed=2,frames=3,width=64,height=48", "--config", str(cfg),
            "--port", "0", "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -31,10 +32,13 @@ def test_python_m_app_serves_and_stops_on_ctrl_c(tmp_path):
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"<html" in response.read(2000).lower()
         proc.send_signal(signal.SIGINT)
-        # The worker finishes its current step before the process exits; on a fresh clone
-        # that step can be the first numba compile of the rasteriser (44-51 s on the
-        # 2026-12-17 CI-like box, more under load), so 60 s was too tight there.
-        assert proc.wait(timeout=240) == 0
+        try:
+            rc = proc.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # the faulthandler prints where each thread is stuck
+            _, err = proc.communicate(timeout=30)
+            raise AssertionError(f"the app did not stop within 120 s of Ctrl-C; its stderr ends:\n{err[-6000:]}") from None
+        assert rc == 0
     finally:
         if proc.poll() is None:
             proc.kill()
