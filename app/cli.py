@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -81,8 +82,21 @@ def start(args: argparse.Namespace):
     return app
 
 
+def _stop_on_signals() -> None:
+    """Ctrl-C (SIGINT) and SIGTERM stop the viewer cleanly. SIGINT is set explicitly: a
+    process started in the background of a non-interactive shell inherits it ignored, and
+    Python then never raises KeyboardInterrupt (the app would serve on, deaf to Ctrl-C)."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Start the viewer and serve until interrupted."""
+    """Start the viewer and serve until interrupted (Ctrl-C or SIGTERM)."""
+    _stop_on_signals()
     app = start(args)
     try:
         while True:
