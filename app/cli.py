@@ -15,6 +15,7 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -82,30 +83,41 @@ def start(args: argparse.Namespace):
     return app
 
 
-def _stop_on_signals() -> None:
-    """Ctrl-C (SIGINT) and SIGTERM stop the viewer cleanly. SIGINT is set explicitly: a
-    process started in the background of a non-interactive shell inherits it ignored, and
-    Python then never raises KeyboardInterrupt (the app would serve on, deaf to Ctrl-C)."""
+def _stop_on_signals() -> dict:
+    """Make Ctrl-C (SIGINT) and SIGTERM stop the viewer cleanly; returns the handlers they
+    replace (none when not called from the main thread, where Python allows no handlers).
+    SIGINT is set explicitly: a process started in the background of a non-interactive
+    shell inherits it ignored, and Python then never raises KeyboardInterrupt (the app
+    would serve on, deaf to Ctrl-C)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
 
     def interrupt(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
+    previous = {signal.SIGINT: signal.getsignal(signal.SIGINT), signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, interrupt)
+    return previous
 
 
 def run(args: argparse.Namespace) -> int:
     """Start the viewer and serve until interrupted (Ctrl-C or SIGTERM)."""
-    _stop_on_signals()
-    app = start(args)
+    previous = _stop_on_signals()
     try:
-        while True:
-            time.sleep(0.5)
-    except KeyboardInterrupt:
-        print("gs4-app: stopping", file=sys.stderr)
+        app = start(args)
+        try:
+            while True:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            print("gs4-app: stopping", file=sys.stderr)
+        finally:
+            app.stop()
+        return 0
     finally:
-        app.stop()
-    return 0
+        for signum, handler in previous.items():
+            if handler is not None:  # None: set outside Python, cannot be put back
+                signal.signal(signum, handler)
 
 
 def main(argv: list[str] | None = None) -> int:

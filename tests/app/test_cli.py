@@ -53,3 +53,12 @@ def test_python_m_app_serves_and_stops_on_ctrl_c(tmp_path, stop_signal):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_main_puts_the_signal_handlers_back(tmp_path):
+    """Run in-process (as tests and scripts do), the app leaves SIGINT / SIGTERM as it found them."""
+    from app.cli import main
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    assert main(["--data", str(tmp_path / "missing")]) == 2
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
