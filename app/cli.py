@@ -91,14 +91,8 @@ def _stop_on_signals() -> dict:
     would serve on, deaf to Ctrl-C)."""
     if threading.current_thread() is not threading.main_thread():
         return {}
-
-    def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = {signal.SIGINT: signal.getsignal(signal.SIGINT), signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, interrupt)
-    return previous
+    # default_int_handler raises KeyboardInterrupt whichever signal it is given.
+    return {signum: signal.signal(signum, signal.default_int_handler) for signum in (signal.SIGINT, signal.SIGTERM)}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -427,14 +427,13 @@ class _View:
     #: pixel positions [M, 2] and descriptors [M, 32] uint8; computed on first use.
     orb: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     hot: bool = True
-    _o3d: tuple[Any, Any] | None = None
-    _o3d_scaled: dict[int, tuple[Any, Any]] = field(default_factory=dict)
+    _o3d: dict[int, tuple[Any, Any]] = field(default_factory=dict)  # by scale, while hot
 
     def o3d(self, scale: int = 1) -> tuple[Any, Any]:
         """(o3d.t.geometry.RGBDImage with Float32 colour and depth, the depth Image) of every
         ``scale``-th pixel in both directions (pixel (u, v) of the result is pixel
         (scale * u, scale * v) of the frame, so its K is K with fx, fy, cx, cy / scale)."""
-        cached = self._o3d if scale == 1 else self._o3d_scaled.get(scale)
+        cached = self._o3d.get(scale)
         if cached is not None:
             return cached
         import open3d.core as o3c
@@ -449,10 +448,7 @@ class _View:
             color = o3tg.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) * np.float32(1.0 / 255.0)))
         out = (o3tg.RGBDImage(color, depth), depth)
         if self.hot:
-            if scale == 1:
-                self._o3d = out
-            else:
-                self._o3d_scaled[scale] = out
+            self._o3d[scale] = out
         return out
 
     @property
@@ -466,8 +462,7 @@ class _View:
     def cool(self) -> None:
         """No longer in every frame's use: drop the cached Open3D images."""
         self.hot = False
-        self._o3d = None
-        self._o3d_scaled = {}
+        self._o3d = {}
 
 
 @dataclass
@@ -775,13 +770,17 @@ class Open3DTracker(Tracker):
             )
         return _Registration(T, fitness, True, "")
 
+    def _register_refined(self, source: _View, target: _View, T_init: np.ndarray, criteria: list, scale: int, refine: list) -> _Registration:
+        """Registration at ``scale``; when that is subsampled and ``refine`` is not empty, the
+        result is re-registered at full resolution with ``refine`` (which decides ``ok``)."""
+        reg = self._register(source, target, T_init, criteria, scale)
+        if reg.ok and scale > 1 and refine:
+            reg = self._register(source, target, reg.T_target_source, refine)
+        return reg
+
     def _track(self, source: _View, target: _View, T_init: np.ndarray) -> _Registration:
         """Frame tracking: registration at ``track_scale``, then the full-resolution refinement."""
-        cfg = self.config
-        reg = self._register(source, target, T_init, self._criteria, cfg.track_scale)
-        if reg.ok and cfg.track_scale > 1 and self._track_refine_criteria:
-            reg = self._register(source, target, reg.T_target_source, self._track_refine_criteria)
-        return reg
+        return self._register_refined(source, target, T_init, self._criteria, self.config.track_scale, self._track_refine_criteria)
 
     def _consistent_backwards(self, view: _View, cand: _Keyframe, T_cand_view: np.ndarray) -> bool:
         """Whether registering ``cand`` back onto ``view`` (from inv(T_cand_view) [4, 4]) lands on the same pose."""
@@ -849,14 +848,9 @@ class Open3DTracker(Tracker):
         for cand_pos in self._candidates(new_pos, prev_pos):
             cand = self._keyframes[cand_pos]
             T_init = np.linalg.inv(cand.T_world_camera) @ T_world_new
-            reg = self._register(view, cand.view, T_init, self._kf_criteria, cfg.keyframe_scale)
+            reg = self._register_refined(view, cand.view, T_init, self._kf_criteria, cfg.keyframe_scale, self._refine_criteria)
             if not reg.ok:
                 continue
-            if cfg.keyframe_scale > 1 and self._refine_criteria:
-                fine = self._register(view, cand.view, reg.T_target_source, self._refine_criteria)
-                if not fine.ok:
-                    continue
-                reg = fine
             ddt, ddr = pose_change(T_init, reg.T_target_source)
             travelled = path - cand.path_length
             if ddt > cfg.loop_max_correction_m + cfg.loop_correction_per_m * travelled:
