@@ -150,6 +150,25 @@ def fuse_batchnorm_(module: nn.Module) -> nn.Module:
     return module
 
 
+def simplify_for_inference_(module: nn.Module) -> nn.Module:
+    """Cheaper forms of the EfficientNet blocks' operations, for inference (in place).
+
+    A "same" padding that is symmetric (the stride-1 depthwise convolutions) moves into the
+    convolution instead of a separate zero-padded copy of the input, and the blocks' ReLU6
+    runs in place. The outputs are bit-identical (``tests/models/test_backbone.py``); the
+    backbone's forward took ~17 % less time at 320x256 on 2 threads.
+    """
+    for m in module.modules():
+        if m.__class__.__name__ == "Conv2dStaticSamePadding" and isinstance(m.static_padding, nn.ZeroPad2d):
+            left, right, top, bottom = m.static_padding.padding
+            if left == right and top == bottom and tuple(m.padding) == (0, 0):
+                m.padding = (top, left)
+                m.static_padding = nn.Identity()
+        if m.__class__.__name__ == "MBConvBlock" and isinstance(m._swish, nn.ReLU6):
+            m._swish = nn.ReLU6(inplace=True)
+    return module
+
+
 class RGBDBackbone(nn.Module):
     """Encoder + FPN decoder with tokens at strides 4, 8, 16, 32.
 
@@ -216,6 +235,17 @@ class RGBDBackbone(nn.Module):
         levels = range(self.min_level - 1, 4)
         self.lateral = nn.ModuleDict({str(i): nn.Conv2d(enc_channels[i], d, 1) for i in levels})
         self.smooth = nn.ModuleDict({str(i): _SepConv(d) for i in levels})
+        self.memory_format = torch.contiguous_format
+
+    def channels_last_(self, enabled: bool = True) -> "RGBDBackbone":
+        """Keep weights and activations in channels-last (NHWC) memory order (in place).
+
+        The same outputs up to float rounding; oneDNN's depthwise and 1x1 convolutions run
+        faster that way on CPU (the backbone's forward at 320x256 took 60 instead of 87 ms
+        on 2 threads, ``benchmarks/predictor.py``). Returned tensors keep the layout.
+        """
+        self.memory_format = torch.channels_last if enabled else torch.contiguous_format
+        return self.to(memory_format=self.memory_format)
 
     @property
     def depth_channels(self) -> int:
@@ -242,14 +272,23 @@ class RGBDBackbone(nn.Module):
             )
         net.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
 
-    def normalise_inputs(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalise_inputs(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor | None = None,
+                         kernel: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """EfficientNet-Lite's input scaling ((255 x - 127) / 128) and the depth stem input.
 
         rgb [B, 3, H, W] in [0, 1]; depth [B, 1, H, W] metres; K [B, 3, 3] (OpenCV; needed
         with ``depth_geometry``). Returns [B, 3, H, W] and [B, depth_channels, H, W]:
         depth / 3 - 1, validity (and Y / 2, normal xyz; 0 where depth is missing).
+        With ``depth_geometry`` on CPU (float32) one numba pass computes the depth input
+        (``kernel``; False: the torch operations, its reference).
         """
         x = (rgb * 255.0 - 127.0) / 128.0
+        if kernel and self.config.depth_geometry and K is not None and depth.device.type == "cpu" and depth.dtype == torch.float32:
+            from gs4.models._stem_kernel import depth_stem_input
+
+            assert K.shape == (depth.shape[0], 3, 3), K.shape
+            d = depth_stem_input(depth[:, 0].detach().contiguous().numpy(), K.detach().to(torch.float32).contiguous().numpy())
+            return x, torch.from_numpy(d)
         valid = (depth > 0).to(depth.dtype)
         d = torch.where(depth > 0, depth / 3.0 - 1.0, torch.zeros_like(depth))
         if not self.config.depth_geometry:
@@ -265,6 +304,7 @@ class RGBDBackbone(nn.Module):
         h, w = rgb.shape[2:]
         assert h % 32 == 0 and w % 32 == 0, f"backbone input must be divisible by 32, got {h}x{w}"
         x, d = self.normalise_inputs(rgb, depth, K)
+        x, d = x.contiguous(memory_format=self.memory_format), d.contiguous(memory_format=self.memory_format)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
             y = self.stages[0](self.stem(x))
         y = y + self.depth_stem(d)

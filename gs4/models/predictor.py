@@ -41,7 +41,7 @@ from gs4.data.frame import Frame
 from gs4.errors import CheckpointError, ConfigError
 from gs4.gaussians import Gaussians
 from gs4.models.attention2d import LocalAttention2d
-from gs4.models.backbone import BackboneConfig, RGBDBackbone, fuse_batchnorm_
+from gs4.models.backbone import BackboneConfig, RGBDBackbone, fuse_batchnorm_, simplify_for_inference_
 from gs4.models.baseline import STAGES, SUBDIVISIONS, backproject_tokens, frame_tensors, pad_to_multiple, stage_stride, token_base
 
 #: Format version of predictor checkpoints.
@@ -136,7 +136,7 @@ class Predictor(nn.Module):
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
-        self.backbone = RGBDBackbone(config.backbone)
+        self.backbone = RGBDBackbone(config.backbone).channels_last_()
         Fd = config.feature_dim
         dec = config.backbone.decoder_dim
         self.token_proj = nn.ModuleDict(
@@ -243,6 +243,7 @@ class Predictor(nn.Module):
         """
         self.eval()
         fuse_batchnorm_(self.backbone)
+        simplify_for_inference_(self.backbone)
         self.fused = True
         return self
 

@@ -11,7 +11,7 @@ from gs4.data.frame import Frame
 from gs4.errors import CheckpointError, DataError
 from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
 from gs4.models.attention2d import LocalAttention2d
-from gs4.models.backbone import BackboneConfig, RGBDBackbone, wheel_weights_path
+from gs4.models.backbone import BackboneConfig, RGBDBackbone, simplify_for_inference_, wheel_weights_path
 from gs4.models.predictor import predictor_state
 from gs4.train.common import save_checkpoint
 
@@ -118,6 +118,26 @@ def test_depth_stem_starts_neutral_and_rgb_is_pretrained():
     full = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, decoder_min_level=1)).eval()
     with torch.no_grad():
         assert full(rgb, torch.zeros(1, 1, 64, 96))[1][0].shape == (1, 64, 16, 24)
+
+
+def test_channels_last_and_inference_simplification_keep_the_outputs():
+    """Channels-last memory order and the inference-only padding / in-place ReLU6 rewrite change nothing."""
+    bb = RGBDBackbone(BackboneConfig()).eval()
+    assert bb.memory_format == torch.contiguous_format
+    rgb, depth = torch.rand(2, 3, 64, 96), torch.rand(2, 1, 64, 96) * 3
+    with torch.no_grad():
+        enc_a, dec_a = bb(rgb, depth)
+        bb.channels_last_()
+        assert bb.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+        enc_b, dec_b = bb(rgb, depth)
+        assert enc_b[1].is_contiguous(memory_format=torch.channels_last)
+        simplify_for_inference_(bb)
+        assert not any(m.__class__.__name__ == "ZeroPad2d" and m.padding[0] == m.padding[1] for m in bb.modules())
+        assert any(m.__class__.__name__ == "ZeroPad2d" for m in bb.modules())  # stride-2 "same" padding is one-sided: kept
+        enc_c, dec_c = bb(rgb, depth)
+    for a, b, c in zip(enc_a + dec_a[1:], enc_b + dec_b[1:], enc_c + dec_c[1:]):
+        torch.testing.assert_close(b, a, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(c, b, atol=1e-4, rtol=1e-4)
 
 
 def test_window_attention_is_local():
@@ -272,6 +292,24 @@ def test_depth_points_normals_of_planes():
     # The stem input: zero height and normal where depth is missing.
     bb_in = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, depth_geometry=True)).normalise_inputs(torch.rand(1, 3, H, W), depth, K)[1]
     assert bb_in.shape == (1, 6, H, W) and bool((bb_in[0, :, 5, 7] == 0).all())
+
+
+def test_depth_stem_kernel_matches_torch_reference():
+    """The numba depth-stem input equals the torch operations it replaces on CPU."""
+    rng = np.random.default_rng(3)
+    B, H, W = 2, 37, 53
+    depth = torch.from_numpy((0.5 + 3.0 * rng.random((B, 1, H, W))).astype(np.float32))
+    depth[0, 0, 5:12, 7:20] = 0.0  # a hole
+    depth[1, 0, :, -3:] = 0.0
+    K = torch.tensor([[[60.0, 0, 26.0], [0, 55.0, 18.5], [0, 0, 1]], [[40.0, 0, 20.0], [0, 42.0, 15.0], [0, 0, 1]]])
+    bb = RGBDBackbone(BackboneConfig(pretrained="none", freeze_stem=False, depth_geometry=True))
+    rgb = torch.rand(B, 3, H, W)
+    x_k, d_k = bb.normalise_inputs(rgb, depth, K)
+    x_t, d_t = bb.normalise_inputs(rgb, depth, K, kernel=False)
+    torch.testing.assert_close(x_k, x_t)
+    assert d_k.shape == (B, 6, H, W)
+    torch.testing.assert_close(d_k, d_t, atol=2e-5, rtol=1e-4)
+    assert bool((d_k[0, 3:, 6:11, 8:19] == 0).all()) and float(d_k[:, 3:].abs().sum()) > 0
 
 
 def test_shipped_checkpoint_is_the_dense_model_and_g1_reads_as_one_per_token():
