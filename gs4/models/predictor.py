@@ -78,6 +78,12 @@ class PredictorConfig:
     #: Gaussians per token side: each token of a stage decodes into subdivide x subdivide
     #: Gaussians on its sub-cells (1 = one Gaussian per token, as in the paper).
     subdivide: int = 1
+    #: Inputs wider than this get their class logits from a second pass over the frame
+    #: resized to this width (0 = never): the semantic head sees objects at the scale it was
+    #: trained at (up to 320x240 here). Geometry, colour and features come from the full-size
+    #: pass. Measured at 640x480 (held-out synthetic, stage 2): 2D mIoU 15.9 from the full-size
+    #: pass, 28.9 from a 320-wide one.
+    semantic_width: int = 320
 
     @property
     def num_classes(self) -> int:
@@ -133,6 +139,8 @@ class Predictor(nn.Module):
                 raise ConfigError(f"predictor.stages: {s} is not a prediction stage; allowed: {list(STAGES)}")
         if config.subdivide not in SUBDIVISIONS:
             raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected one of {SUBDIVISIONS} Gaussians per token side")
+        if config.semantic_width < 0:
+            raise ConfigError(f"predictor.semantic_width = {config.semantic_width}: expected >= 0 (0 = off)")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
@@ -182,15 +190,51 @@ class Predictor(nn.Module):
         for s in stages:
             if s not in self.config.stages:
                 raise ValueError(f"stage {s} is not one this model predicts at; it has {self.config.stages}")
-        rgb, depth = pad_to_multiple(rgb, depth, 32)
+        H, W = rgb.shape[2:]
         K = K.to(rgb.dtype)
         T_world_camera = T_world_camera.to(rgb.dtype)
+        sem = self._semantic_pass(rgb, depth, K, stages) if 0 < self.config.semantic_width < W else {}
+        rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
-        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera) for s in stages}
+        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, (H, W), sem.get(s)) for s in stages}
         return out[stage] if isinstance(stage, int) else out
 
+    def _tokens(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, token_valid: torch.Tensor) -> torch.Tensor:
+        """Token features after the local attention: [B, h, w, F] from enc / dec [B, C, h, w]."""
+        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
+        return self.attention(self.token_proj[str(stage)](tokens), token_valid)
+
+    def _semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int]) -> dict[int, torch.Tensor]:
+        """Class logits per stage from the frame resized to ``semantic_width``: {stage: [B, C, h, w]}
+        on that pass's Gaussian-cell grid of the unpadded image (rgb [B, 3, H, W]; depth
+        [B, 1, H, W]; K [B, 3, 3] of the full-size image)."""
+        H, W = rgb.shape[2:]
+        w = self.config.semantic_width
+        h = max(1, round(H * w / W))
+        sx, sy = w / W, h / H
+        rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
+        depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges
+        K_s = K.clone()
+        K_s[:, 0, 0] *= sx
+        K_s[:, 1, 1] *= sy
+        K_s[:, 0, 2] = (K[:, 0, 2] + 0.5) * sx - 0.5  # OpenCV pixel centres (gs4.data.scale_intrinsics)
+        K_s[:, 1, 2] = (K[:, 1, 2] + 0.5) * sy - 0.5
+        rgb_s, depth_s = pad_to_multiple(rgb_s, depth_s, 32)
+        enc, dec = self.backbone(rgb_s, depth_s, K_s)
+        g = self.config.subdivide
+        out = {}
+        for s in stages:
+            stride = stage_stride(s) // g
+            valid = token_base(rgb_s, depth_s, stride).valid
+            token_valid = valid if g == 1 else F.max_pool2d(valid[:, None].float(), g)[:, 0] > 0
+            x = self._tokens(s, enc[s - 1], dec[s - 1], token_valid)
+            sem = _to_cells(self.sem_head(x), g)  # [B, hp, wp, C] (padded grid)
+            out[s] = sem[:, : math.ceil(h / stride), : math.ceil(w / stride)].permute(0, 3, 1, 2)
+        return out
+
     def _decode(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor,
-                K: torch.Tensor, T_world_camera: torch.Tensor) -> PredictionBatch:
+                K: torch.Tensor, T_world_camera: torch.Tensor, size: tuple[int, int],
+                sem_small: torch.Tensor | None = None) -> PredictionBatch:
         cfg = self.config
         g = cfg.subdivide
         stride = stage_stride(stage) // g  # the Gaussians' cell size in pixels
@@ -198,11 +242,14 @@ class Predictor(nn.Module):
         B, h, w = base.depth.shape  # the Gaussian grid: g x the token grid
         # A token has depth where any of its cells has.
         token_valid = base.valid if g == 1 else F.max_pool2d(base.valid[:, None].float(), g)[:, 0] > 0
-        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h/g, w/g, Ce + D]
-        x = self.token_proj[str(stage)](tokens)
-        x = self.attention(x, token_valid)  # [B, h/g, w/g, F]
+        x = self._tokens(stage, enc, dec, token_valid)  # [B, h/g, w/g, F]
         geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
-        sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
+        if sem_small is None:
+            sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
+        else:  # the semantic pass's logits, resampled to this grid's cells of the unpadded image
+            hr, wr = math.ceil(size[0] / stride), math.ceil(size[1] / stride)
+            sem = F.interpolate(sem_small, size=(hr, wr), mode="bilinear", align_corners=False)
+            sem = F.pad(sem, (0, w - wr, 0, h - hr)).permute(0, 2, 3, 1)
         x = x.repeat_interleave(g, dim=1).repeat_interleave(g, dim=2) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
         z0 = base.depth

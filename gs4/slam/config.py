@@ -26,6 +26,13 @@ class PredictorRunConfig:
     kind: Literal["learned", "baseline"] = "learned"
     #: Checkpoint path; empty = the shipped checkpoint.
     checkpoint: str = ""
+    #: Frames wider than this get class logits from a pass at this width (see
+    #: ``gs4.models.PredictorConfig.semantic_width``); None = the checkpoint's setting, 0 = off.
+    semantic_width: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.semantic_width is not None and self.semantic_width < 0:
+            raise ConfigError(f"predictor.semantic_width: expected >= 0 (0 = off) or null, got {self.semantic_width}")
 
 
 @dataclass

@@ -8,12 +8,17 @@ import torch
 
 from gs4.camera import project_points
 from gs4.data.frame import Frame
-from gs4.errors import CheckpointError, DataError
+from gs4.data import resize_frame
+from gs4.errors import CheckpointError, ConfigError, DataError
 from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
 from gs4.models.attention2d import LocalAttention2d
 from gs4.models.backbone import BackboneConfig, RGBDBackbone, simplify_for_inference_, wheel_weights_path
-from gs4.models.predictor import predictor_state
+from gs4.models.predictor import frame_tensors, predictor_state
 from gs4.train.common import save_checkpoint
+
+
+def _tensors(f: Frame) -> tuple[torch.Tensor, ...]:
+    return frame_tensors(f, None, "cpu")
 
 
 def _frame(w=96, h=64, seed=0, hole=True) -> Frame:
@@ -138,6 +143,35 @@ def test_channels_last_and_inference_simplification_keep_the_outputs():
     for a, b, c in zip(enc_a + dec_a[1:], enc_b + dec_b[1:], enc_c + dec_c[1:]):
         torch.testing.assert_close(b, a, atol=1e-4, rtol=1e-4)
         torch.testing.assert_close(c, b, atol=1e-4, rtol=1e-4)
+
+
+def test_semantic_pass_for_wide_frames(model):
+    """Wider than semantic_width: class logits come from the frame resized to that width, the rest from full size."""
+    f = _frame(w=128, h=96, hole=True)
+    old = model.config.semantic_width
+    try:
+        model.config.semantic_width = 0
+        full = model.predict(f, stage=3)
+        small = model.forward_tensors(*_tensors(resize_frame(f, 64, 48)), stage=3)
+        model.config.semantic_width = 64
+        mixed = model.predict(f, stage=3)
+        model.config.semantic_width = 128  # not wider: one pass
+        torch.testing.assert_close(model.predict(f, stage=3).sem_logits, full.sem_logits)
+    finally:
+        model.config.semantic_width = old
+    for name in ("means", "scales", "colors", "features"):
+        torch.testing.assert_close(getattr(mixed, name), getattr(full, name))
+    assert not torch.allclose(mixed.sem_logits, full.sem_logits)
+    # Stage 3 cells are 16 px: the 64x48 pass has 4 x 3 of them (its padded grid has 4 x 4), the full frame 8 x 6.
+    h, w = small.grid
+    grid = small.sem_logits[0].reshape(h, w, -1)[:3, :4].permute(2, 0, 1)[None]
+    up = torch.nn.functional.interpolate(grid, size=(6, 8), mode="bilinear", align_corners=False)[0].permute(1, 2, 0)
+    fb = model.forward_tensors(*_tensors(f), stage=3)
+    H, W = fb.grid
+    expect = torch.nn.functional.pad(up.permute(2, 0, 1), (0, W - 8, 0, H - 6)).permute(1, 2, 0).reshape(H * W, -1)[fb.valid[0]]
+    torch.testing.assert_close(mixed.sem_logits, expect)
+    with pytest.raises(ConfigError, match="semantic_width"):
+        Predictor(replace(PredictorConfig(), semantic_width=-1))
 
 
 def test_window_attention_is_local():
