@@ -106,14 +106,15 @@ def pixel_bounds(means2d, conics, opacities, depths, valid, n_gauss, width, heig
 def bin_tiles(bounds, order, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_chunks):
     """Gaussian lists per tile (a parallel counting sort by tile, stable in ``order``).
 
-    bounds [G, 4]; order [G] int64, a permutation of the G = V * N (view, Gaussian) indices.
+    bounds [G, 4]; order [M] int64, distinct indices among the G = V * N (view, Gaussian)
+    indices that include every drawn one (non-empty bounds; others are skipped).
     Returns tile_start [V * T + 1] int64 and pair_gauss [n_pairs] int64 (values g): tile
     t's Gaussians are pair_gauss[tile_start[t]:tile_start[t + 1]], in the order they
     appear in ``order`` (``depth_order`` gives front to back, so no per-tile sort is
     needed). ``order`` is split into n_chunks runs counted and filled in parallel; each
     run writes its own slot range of every tile.
     """
-    n_all = n_views * n_gauss
+    n_all = order.shape[0]
     n_tiles = tiles_x * tiles_y
     n_slots = n_views * n_tiles
     chunk = (n_all + n_chunks - 1) // n_chunks
@@ -151,15 +152,32 @@ def bin_tiles(bounds, order, n_views, n_gauss, tile_size, tiles_x, tiles_y, n_ch
     return tile_start, pair_gauss
 
 
-def depth_order(depths, n_views, n_gauss):
-    """[V * N] int64: the (view, Gaussian) indices g = v * N + n, view by view, each view's
-    front to back by depth (stable: ties keep Gaussian order). depths [V * N]; entries of
-    Gaussians that are not drawn may hold anything (bin_tiles skips them)."""
-    order = np.empty(n_views * n_gauss, np.int64)
+def depth_order(depths, bounds, n_views, n_gauss):
+    """[M] int64: the (view, Gaussian) indices g = v * N + n of the M drawn Gaussians
+    (non-empty pixel bounds), view by view, each view's front to back by depth (stable:
+    ties keep Gaussian order). depths [V * N]; bounds [V * N, 4] from pixel_bounds; only
+    the drawn are sorted (a map seen from inside has most of its Gaussians culled)."""
+    drawn = (bounds[:, 0] <= bounds[:, 1]) & (bounds[:, 2] <= bounds[:, 3])
+    parts = []
     for v in range(n_views):
-        d = np.nan_to_num(depths[v * n_gauss:(v + 1) * n_gauss], nan=np.inf)
-        order[v * n_gauss:(v + 1) * n_gauss] = np.argsort(d, kind="stable") + v * n_gauss
-    return order
+        idx = np.flatnonzero(drawn[v * n_gauss:(v + 1) * n_gauss])
+        d = np.nan_to_num(depths[v * n_gauss + idx], nan=np.inf)
+        parts.append(_stable_argsort(d, idx) + v * n_gauss)
+    return np.concatenate(parts).astype(np.int64, copy=False)
+
+
+def _stable_argsort(d, idx):
+    """idx reordered by d ascending, ties in idx order (idx [M] int64 increasing, d [M]).
+
+    float32 keys: one sort of unique 64-bit keys (order-preserving bits of d, then idx), which
+    NumPy's SIMD sort runs ~5x faster than a stable argsort; the result is the same."""
+    if d.dtype != np.float32 or idx.shape[0] == 0 or idx[-1] >= 2**32:
+        return idx[np.argsort(d, kind="stable")]
+    u = (d + np.float32(0.0)).view(np.uint32)  # + 0 turns -0 into 0, which compares equal to it
+    u = np.where(u >> np.uint32(31), ~u, u | np.uint32(0x80000000))  # float order as unsigned order
+    key = (u.astype(np.uint64) << np.uint64(32)) | idx.astype(np.uint64)
+    key.sort()
+    return (key & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
 @njit(parallel=True, cache=True)

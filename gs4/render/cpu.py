@@ -60,7 +60,7 @@ class _Frame:
             self.means2d, self.conics, opacities, self.depths, self.valid, n_gauss, width, height,
             self.bounds, self.packed,
         )
-        order = _kernels.depth_order(self.depths, n_views, n_gauss)
+        order = _kernels.depth_order(self.depths, self.bounds, n_views, n_gauss)
         self.tile_start, self.pair_gauss = _kernels.bin_tiles(
             self.bounds, order, n_views, n_gauss, TILE_SIZE, self.tiles_x, self.tiles_y, BIN_CHUNKS
         )

@@ -139,3 +139,28 @@ def test_pixel_centre_convention():
     assert a.argmax().item() == 2 * 8 + 3
     assert torch.allclose(a[2, 2], a[2, 4]) and torch.allclose(a[1, 3], a[3, 3])
     assert a[2, 3].item() == pytest.approx(0.9, abs=1e-6)
+
+
+def test_depth_order_sorts_only_drawn_gaussians_stably():
+    """The fast float32 key sort gives NumPy's stable argsort order, ties (and -0 == 0) by index;
+    Gaussians with empty pixel bounds are left out."""
+    import numpy as np
+
+    from gs4.render._kernels import _stable_argsort, depth_order
+
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 7, 5000):
+        d = rng.normal(size=n).astype(np.float32)
+        d[::7], d[::11], d[::13], d[::17], d[::19] = 0.5, -0.0, 0.0, np.inf, -np.inf
+        idx = np.sort(rng.choice(10**6, n, replace=False)).astype(np.int64)
+        np.testing.assert_array_equal(_stable_argsort(d, idx), idx[np.argsort(d, kind="stable")])
+        np.testing.assert_array_equal(_stable_argsort(d.astype(np.float64), idx), idx[np.argsort(d, kind="stable")])
+    V, N = 2, 50
+    depths = rng.choice([1.0, 2.0, 3.0], V * N).astype(np.float32)  # many ties
+    bounds = np.zeros((V * N, 4), np.int64)
+    bounds[::3] = [5, 4, 0, 0]  # empty: not drawn
+    order = depth_order(depths, bounds, V, N)
+    drawn = np.flatnonzero(bounds[:, 0] <= bounds[:, 1])
+    expect = np.concatenate([drawn[drawn < N][np.argsort(depths[drawn[drawn < N]], kind="stable")],
+                             drawn[drawn >= N][np.argsort(depths[drawn[drawn >= N]], kind="stable")]])
+    np.testing.assert_array_equal(order, expect)
