@@ -265,8 +265,10 @@ class Mapper:
         do_refine = refine and self.refiner is not None
         if do_refine and n_before:
             current = self.map.view()
-            vis = visible_mask(current.means, depth_obs, map_depth, K, T, cfg) & (current.refine_count < cfg.max_refinements)
-            visible_idx = torch.nonzero(vis, as_tuple=False)[:, 0]
+            # Frozen Gaussians (refined max_refinements times) are never refined: test only the others.
+            open_idx = torch.nonzero(current.refine_count < cfg.max_refinements, as_tuple=False)[:, 0]
+            vis = visible_mask(current.means[open_idx], depth_obs, map_depth, K, T, cfg)
+            visible_idx = open_idx[vis]
 
         insert = insertion_mask(predicted.means, silhouette, map_depth, K, T, cfg)
         new = predicted.select(insert)
