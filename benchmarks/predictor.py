@@ -8,7 +8,9 @@ largest size and resized), zero-shot ICL living room (``icl_livingroom1_micro``,
 poses; input and +offset frames), and the TUM / NYU / SUN single frames (input view only).
 For every size and stage 2, 3, 4 it prints, for the learned model and the baseline, PSNR
 and depth L1 (cm) at the input view and at the view ``offset`` frames later (co-visible
-pixels only), 2D mIoU of the rendered semantics at the input view (synthetic), Gaussians
+pixels only), 2D mIoU of the rendered semantics at the input view (synthetic; "mIoU" over
+the classes in the ground truth or the prediction, "mIoUgt" over the ground-truth classes
+only, and pixel accuracy "pxacc"), Gaussians
 per frame, and the time of one ``predict`` call on 2 threads. For a model with several
 Gaussians per token (``subdivide`` g > 1) a second baseline, "baseline/g" (one Gaussian per
 cell of stride S / g: as many Gaussians as the model), is evaluated too.
@@ -95,7 +97,7 @@ def main() -> int:
         "TUM/NYU/SUN single (zero-shot)": single_pairs(sizes),
     }
     results = []
-    hdr = f"{'data':32s} {'size':8s} st {'model':8s} {'PSNR in':>8s} {'dL1 in':>7s} {'PSNR nv':>8s} {'dL1 nv':>7s} {'mIoU':>6s} {'N':>6s} {'ms':>6s}"
+    hdr = f"{'data':32s} {'size':8s} st {'model':8s} {'PSNR in':>8s} {'dL1 in':>7s} {'PSNR nv':>8s} {'dL1 nv':>7s} {'mIoU':>6s} {'mIoUgt':>6s} {'pxacc':>6s} {'N':>6s} {'ms':>6s}"
     print(f"uptime load: {os.getloadavg()}  (timings on a shared 2-core box may be inflated)")
     print(hdr)
     for name, by_size in sets.items():
@@ -110,6 +112,7 @@ def main() -> int:
                     f = lambda k: ev.get(k, float("nan"))  # noqa: E731
                     print(f"{name:32s} {row['size']:8s} {stage:2d} {tag:8s} {f('psnr_in'):8.2f} {f('depth_l1_in_cm'):7.2f} "
                           f"{f('psnr_novel'):8.2f} {f('depth_l1_novel_cm'):7.2f} {f('miou_in') if tag == 'learned' else float('nan'):6.1f} "
+                          f"{f('miou_gt_in') if tag == 'learned' else float('nan'):6.1f} {f('pixel_acc_in') if tag == 'learned' else float('nan'):6.1f} "
                           f"{f('gaussians'):6.0f} {ms:6.1f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))

@@ -37,7 +37,7 @@ from torch import nn
 from gs4.config import dump_config, load_config, to_dict, with_overrides
 from gs4.data.synthetic.spec import HELD_OUT_SEED_START
 from gs4.errors import ConfigError, DataError
-from gs4.metrics import confusion_matrix, miou, psnr
+from gs4.metrics import class_iou, confusion_matrix, miou, psnr
 from gs4.models.baseline import BaselinePredictor
 from gs4.models.predictor import Predictor, PredictorConfig, predictor_state, start_from_checkpoint
 from gs4.train.common import (
@@ -357,8 +357,10 @@ def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: s
     ``predictor``: a :class:`Predictor` or :class:`BaselinePredictor` (anything with
     ``predict(frame, stage)``). ``frames``: list of (input Frame, novel Frame or None)
     pairs at the same resolution. Returns the means over pairs of psnr_in, depth_l1_in_cm,
-    psnr_novel, depth_l1_novel_cm (co-visible pixels of the novel view), miou_in (where
-    labels exist, rendered semantics at the input view) and gaussians (per frame).
+    psnr_novel, depth_l1_novel_cm (co-visible pixels of the novel view) and gaussians (per
+    frame), and where labels exist, from the rendered semantics at the input view pooled over
+    all frames: miou_in (classes in the ground truth or the prediction; a class only
+    predicted counts 0), miou_gt_in (classes in the ground truth only) and pixel_acc_in.
     """
     sums: dict[str, list[float]] = {}
     conf = None
@@ -393,6 +395,9 @@ def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: s
     res = {k: float(np.nanmean(v)) for k, v in sums.items()}
     if conf is not None:
         res["miou_in"] = float(miou(conf)) * 100.0
+        gt_classes = conf.sum(dim=1) > 0
+        res["miou_gt_in"] = float(class_iou(conf)[gt_classes].mean()) * 100.0 if bool(gt_classes.any()) else float("nan")
+        res["pixel_acc_in"] = float(conf.diagonal().sum()) / max(1, int(conf.sum())) * 100.0
     return res
 
 

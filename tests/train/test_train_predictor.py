@@ -163,3 +163,21 @@ def test_mirror_augmentation_keeps_multiview_geometry():
             u2, vv2 = project(K2, T2[v], X2)
             np.testing.assert_allclose([u2, vv2], [W - 1 - u if flip else u, vv], atol=1e-9)
             assert np.allclose(T2[v, :3, :3] @ T2[v, :3, :3].T, np.eye(3)) and np.linalg.det(T2[v, :3, :3]) > 0
+
+
+def test_evaluate_frames_semantic_scores():
+    """Pooled rendered-semantics scores: a predictor that says "wall" everywhere on a half wall, half floor frame."""
+    from gs4.data.frame import Frame
+    from gs4.models import BaselinePredictor
+    from gs4.train.predictor import evaluate_frames
+
+    H, W = 48, 64
+    labels = np.zeros((H, W), np.int64)
+    labels[:, W // 2:] = 1  # floor
+    labels[:4] = 255  # unlabelled rows are ignored
+    K = np.array([[60.0, 0, (W - 1) / 2], [0, 60.0, (H - 1) / 2], [0, 0, 1]])
+    f = Frame(np.full((H, W, 3), 0.5, np.float32), np.full((H, W), 2.0, np.float32), K, np.eye(4), labels, index=0)
+    ev = evaluate_frames(BaselinePredictor(20, 0), [(f, None)], 2, 0)  # zero class logits: argmax is class 0
+    assert ev["pixel_acc_in"] == pytest.approx(50.0)
+    assert ev["miou_gt_in"] == pytest.approx(25.0)  # wall IoU 0.5, floor 0
+    assert ev["miou_in"] == pytest.approx(25.0)
