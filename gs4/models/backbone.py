@@ -155,8 +155,9 @@ def simplify_for_inference_(module: nn.Module) -> nn.Module:
 
     A "same" padding that is symmetric (the stride-1 depthwise convolutions) moves into the
     convolution instead of a separate zero-padded copy of the input, and the blocks' ReLU6
-    runs in place. The outputs are bit-identical (``tests/models/test_backbone.py``); the
-    backbone's forward took ~17 % less time at 320x256 on 2 threads.
+    runs in place. The outputs stay the same up to float rounding
+    (``tests/models/test_predictor.py``); the backbone's forward took ~17 % less time at
+    320x256 on 2 threads (interleaved runs).
     """
     for m in module.modules():
         if m.__class__.__name__ == "Conv2dStaticSamePadding" and isinstance(m.static_padding, nn.ZeroPad2d):
@@ -242,7 +243,8 @@ class RGBDBackbone(nn.Module):
 
         The same outputs up to float rounding; oneDNN's depthwise and 1x1 convolutions run
         faster that way on CPU (the backbone's forward at 320x256 took 60 instead of 87 ms
-        on 2 threads, ``benchmarks/predictor.py``). Returned tensors keep the layout.
+        on 2 threads, interleaved runs; a training step's forward + backward ~20 % less).
+        Returned tensors keep the layout.
         """
         self.memory_format = torch.channels_last if enabled else torch.contiguous_format
         return self.to(memory_format=self.memory_format)

@@ -81,8 +81,8 @@ class PredictorConfig:
     #: Inputs wider than this get their class logits from a second pass over the frame
     #: resized to this width (0 = never): the semantic head sees objects at the scale it was
     #: trained at (up to 320x240 here). Geometry, colour and features come from the full-size
-    #: pass. Measured at 640x480 (held-out synthetic, stage 2): 2D mIoU 15.9 from the full-size
-    #: pass, 28.9 from a 320-wide one.
+    #: pass. At 640x480 (held-out synthetic, ``benchmarks/predictor.py``) it raised the rendered
+    #: 2D mIoU from 15.3 / 15.7 / 15.6 to 31.5 / 39.5 / 43.5 at stages 2 / 3 / 4.
     semantic_width: int = 320
 
     @property
