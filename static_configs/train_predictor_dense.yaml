@@ -23,7 +23,7 @@ model:
   radius_factor: 0.7      # initial radius (x token footprint), the baseline's best factor
   init_opacity: 0.9
   subdivide: 2            # 2 x 2 Gaussians per token (cells of stride 4 at stage 2)
-  semantic_width: 320     # wider inputs take class logits from a pass at 320 wide; set it to the largest training width (or 0) when training wider
+  semantic_scale: 0.5     # inference only: class logits from a pass at half size (training always does one pass)
 data:
   cache_dir: .cache/predictor_scenes
   first_seed: 1

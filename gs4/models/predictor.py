@@ -78,12 +78,13 @@ class PredictorConfig:
     #: Gaussians per token side: each token of a stage decodes into subdivide x subdivide
     #: Gaussians on its sub-cells (1 = one Gaussian per token, as in the paper).
     subdivide: int = 1
-    #: Inputs wider than this get their class logits from a second pass over the frame
-    #: resized to this width (0 = never): the semantic head sees objects at the scale it was
-    #: trained at (up to 320x240 here). Geometry, colour and features come from the full-size
-    #: pass. At 640x480 (held-out synthetic, ``benchmarks/predictor.py``) it raised the rendered
-    #: 2D mIoU from 15.3 / 15.7 / 15.6 to 31.5 / 39.5 / 43.5 at stages 2 / 3 / 4.
-    semantic_width: int = 320
+    #: Inference only (eval mode): the class logits come from a second pass over the frame
+    #: resized by this factor, resampled to the full-size Gaussian grid; geometry, colour and
+    #: features come from the full-size pass (1 = one pass; training always does one pass).
+    #: The semantic head reads objects better at half size: held-out synthetic, stage 2,
+    #: ``benchmarks/predictor.py``: pixel accuracy 76.5 -> 82.1 % and mIoU 36.0 -> 50.0 at
+    #: 320x240 (10 scenes); mIoU 15.3 -> 31.5 at 640x480 (3 scenes).
+    semantic_scale: float = 0.5
 
     @property
     def num_classes(self) -> int:
@@ -139,8 +140,8 @@ class Predictor(nn.Module):
                 raise ConfigError(f"predictor.stages: {s} is not a prediction stage; allowed: {list(STAGES)}")
         if config.subdivide not in SUBDIVISIONS:
             raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected one of {SUBDIVISIONS} Gaussians per token side")
-        if config.semantic_width < 0:
-            raise ConfigError(f"predictor.semantic_width = {config.semantic_width}: expected >= 0 (0 = off)")
+        if not 0.0 < config.semantic_scale <= 1.0:
+            raise ConfigError(f"predictor.semantic_scale = {config.semantic_scale}: expected a factor in (0, 1] (1 = one pass)")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
@@ -193,7 +194,7 @@ class Predictor(nn.Module):
         H, W = rgb.shape[2:]
         K = K.to(rgb.dtype)
         T_world_camera = T_world_camera.to(rgb.dtype)
-        sem = self._semantic_pass(rgb, depth, K, stages) if 0 < self.config.semantic_width < W else {}
+        sem = self._semantic_pass(rgb, depth, K, stages) if self.config.semantic_scale < 1.0 and not self.training else {}
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
         out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, (H, W), sem.get(s)) for s in stages}
@@ -205,12 +206,12 @@ class Predictor(nn.Module):
         return self.attention(self.token_proj[str(stage)](tokens), token_valid)
 
     def _semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int]) -> dict[int, torch.Tensor]:
-        """Class logits per stage from the frame resized to ``semantic_width``: {stage: [B, C, h, w]}
+        """Class logits per stage from the frame resized by ``semantic_scale``: {stage: [B, C, h, w]}
         on that pass's Gaussian-cell grid of the unpadded image (rgb [B, 3, H, W]; depth
         [B, 1, H, W]; K [B, 3, 3] of the full-size image)."""
         H, W = rgb.shape[2:]
-        w = self.config.semantic_width
-        h = max(1, round(H * w / W))
+        w = max(1, round(W * self.config.semantic_scale))
+        h = max(1, round(H * self.config.semantic_scale))
         sx, sy = w / W, h / H
         rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
         depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges

@@ -26,13 +26,13 @@ class PredictorRunConfig:
     kind: Literal["learned", "baseline"] = "learned"
     #: Checkpoint path; empty = the shipped checkpoint.
     checkpoint: str = ""
-    #: Frames wider than this get class logits from a pass at this width (see
-    #: ``gs4.models.PredictorConfig.semantic_width``); None = the checkpoint's setting, 0 = off.
-    semantic_width: int | None = None
+    #: Class logits from a second pass at this fraction of the frame size (see
+    #: ``gs4.models.PredictorConfig.semantic_scale``); None = the checkpoint's setting, 1 = one pass.
+    semantic_scale: float | None = None
 
     def __post_init__(self) -> None:
-        if self.semantic_width is not None and self.semantic_width < 0:
-            raise ConfigError(f"predictor.semantic_width: expected >= 0 (0 = off) or null, got {self.semantic_width}")
+        if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:
+            raise ConfigError(f"predictor.semantic_scale: expected a factor in (0, 1] (1 = one pass) or null, got {self.semantic_scale}")
 
 
 @dataclass

@@ -145,20 +145,29 @@ def test_channels_last_and_inference_simplification_keep_the_outputs():
         torch.testing.assert_close(c, b, atol=1e-4, rtol=1e-4)
 
 
-def test_semantic_pass_for_wide_frames(model):
-    """Wider than semantic_width: class logits come from the frame resized to that width, the rest from full size."""
+def test_semantic_pass_at_half_size(model):
+    """In eval mode the class logits come from the frame resized by semantic_scale, the rest from full size."""
     f = _frame(w=128, h=96, hole=True)
-    old = model.config.semantic_width
+    old = model.config.semantic_scale
     try:
-        model.config.semantic_width = 0
+        model.config.semantic_scale = 1.0
         full = model.predict(f, stage=3)
         small = model.forward_tensors(*_tensors(resize_frame(f, 64, 48)), stage=3)
-        model.config.semantic_width = 64
+        model.config.semantic_scale = 0.5
         mixed = model.predict(f, stage=3)
-        model.config.semantic_width = 128  # not wider: one pass
-        torch.testing.assert_close(model.predict(f, stage=3).sem_logits, full.sem_logits)
+        fb = model.forward_tensors(*_tensors(f), stage=3)
+        model.train()  # training: always one pass
+        calls = []
+        model._semantic_pass = lambda *a: calls.append(a) or {}
+        model.forward_tensors(*_tensors(f), stage=3)
+        assert not calls
+        model.eval()
+        model.forward_tensors(*_tensors(f), stage=3)
+        assert len(calls) == 1
     finally:
-        model.config.semantic_width = old
+        model.config.semantic_scale = old
+        model.__dict__.pop("_semantic_pass", None)
+        model.eval()
     for name in ("means", "scales", "colors", "features"):
         torch.testing.assert_close(getattr(mixed, name), getattr(full, name))
     assert not torch.allclose(mixed.sem_logits, full.sem_logits)
@@ -166,12 +175,12 @@ def test_semantic_pass_for_wide_frames(model):
     h, w = small.grid
     grid = small.sem_logits[0].reshape(h, w, -1)[:3, :4].permute(2, 0, 1)[None]
     up = torch.nn.functional.interpolate(grid, size=(6, 8), mode="bilinear", align_corners=False)[0].permute(1, 2, 0)
-    fb = model.forward_tensors(*_tensors(f), stage=3)
     H, W = fb.grid
     expect = torch.nn.functional.pad(up.permute(2, 0, 1), (0, W - 8, 0, H - 6)).permute(1, 2, 0).reshape(H * W, -1)[fb.valid[0]]
     torch.testing.assert_close(mixed.sem_logits, expect)
-    with pytest.raises(ConfigError, match="semantic_width"):
-        Predictor(replace(PredictorConfig(), semantic_width=-1))
+    for bad in (0.0, 1.5):
+        with pytest.raises(ConfigError, match="semantic_scale"):
+            Predictor(replace(PredictorConfig(), semantic_scale=bad))
 
 
 def test_window_attention_is_local():
@@ -264,12 +273,12 @@ def test_expanding_a_checkpoint_copies_each_token_to_its_cells(tmp_path):
     from gs4.models.predictor import start_from_checkpoint
 
     torch.manual_seed(1)
-    one = Predictor(PredictorConfig()).eval()
+    one = Predictor(PredictorConfig(semantic_scale=1.0)).eval()  # one pass: compare the heads token by token
     with torch.no_grad():  # a "trained" head: non-zero corrections
         for p in list(one.geo_head.parameters()) + list(one.sem_head.parameters()):
             p.normal_(0.0, 0.3)
     save_checkpoint(tmp_path / "one.pt", predictor_state(one))
-    sub = Predictor(PredictorConfig(subdivide=2)).eval()
+    sub = Predictor(PredictorConfig(subdivide=2, semantic_scale=1.0)).eval()
     start_from_checkpoint(sub, tmp_path / "one.pt")
     f = _frame(hole=False)
     a = one.forward_tensors(*_tensors(f), stage=2)  # [1, 8*12] tokens
