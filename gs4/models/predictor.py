@@ -180,7 +180,8 @@ class Predictor(nn.Module):
         (OpenCV convention); T_world_camera [B, 4, 4]. ``stage`` an int gives one
         :class:`PredictionBatch`; a list gives ``{stage: PredictionBatch}`` from one
         backbone pass. Images of any size are padded to a multiple of 32 (padding has no
-        depth, so it makes no Gaussians).
+        depth, so it makes no Gaussians). In eval mode with ``semantic_scale`` < 1 the class
+        logits come from a second pass over the resized frame (see :class:`PredictorConfig`).
         """
         B = rgb.shape[0]
         assert rgb.ndim == 4 and rgb.shape[1] == 3, rgb.shape
