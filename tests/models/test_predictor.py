@@ -1,5 +1,6 @@
 """The Gaussian Prediction Model: shapes, the baseline start, geometry, locality, checkpoints, bad input."""
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -156,18 +157,17 @@ def test_semantic_pass_at_half_size(model):
         model.config.semantic_scale = 0.5
         mixed = model.predict(f, stage=3)
         fb = model.forward_tensors(*_tensors(f), stage=3)
-        model.train()  # training: always one pass
-        calls = []
-        model._semantic_pass = lambda *a: calls.append(a) or {}
-        model.forward_tensors(*_tensors(f), stage=3)
-        assert not calls
-        model.eval()
-        model.forward_tensors(*_tensors(f), stage=3)
-        assert len(calls) == 1
     finally:
         model.config.semantic_scale = old
-        model.__dict__.pop("_semantic_pass", None)
-        model.eval()
+    # Training always does one pass (a copy: train mode would update the shared model's BatchNorm statistics).
+    tm = copy.deepcopy(model)
+    tm.config = replace(tm.config, semantic_scale=0.5)
+    calls = []
+    tm._semantic_pass = lambda *a: calls.append(a) or {}
+    tm.train().forward_tensors(*_tensors(f), stage=3)
+    assert not calls
+    tm.eval().forward_tensors(*_tensors(f), stage=3)
+    assert len(calls) == 1
     for name in ("means", "scales", "colors", "features"):
         torch.testing.assert_close(getattr(mixed, name), getattr(full, name))
     assert not torch.allclose(mixed.sem_logits, full.sem_logits)
