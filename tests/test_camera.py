@@ -75,3 +75,9 @@ def test_scale_intrinsics_keeps_pixel_centres():
     K = camera.make_K(525.0, 525.0, 319.5, 239.5)
     K2 = camera.scale_intrinsics(K, (640, 480), (320, 240))
     np.testing.assert_allclose(K2, camera.make_K(262.5, 262.5, 159.5, 119.5))
+    # A batch of torch intrinsics gives the same, in their dtype.
+    import torch
+
+    Kt = camera.scale_intrinsics(torch.tensor(np.stack([K, K * 2]), dtype=torch.float32), (640, 480), (320, 240))
+    assert Kt.dtype == torch.float32 and Kt.shape == (2, 3, 3)
+    np.testing.assert_allclose(Kt[0].numpy(), K2, rtol=1e-6)

@@ -76,16 +76,17 @@ def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[i
 
     Uses the OpenCV pixel-centre convention: a pixel centre u maps to
     (u + 0.5) * s - 0.5, so cx' = (cx + 0.5) * sx - 0.5.
-    K: [3, 3]. Returns [3, 3] float64.
+    K: [..., 3, 3], a NumPy array (returns float64) or a torch tensor (returns a new tensor
+    of its dtype and device).
     """
-    assert K.shape == (3, 3), K.shape
+    assert tuple(K.shape[-2:]) == (3, 3), K.shape
     sx = dst_size[0] / src_size[0]
     sy = dst_size[1] / src_size[1]
-    out = np.array(K, dtype=np.float64, copy=True)
-    out[0, 0] *= sx
-    out[1, 1] *= sy
-    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    out = K.clone() if hasattr(K, "clone") else np.array(K, dtype=np.float64, copy=True)
+    out[..., 0, 0] *= sx
+    out[..., 1, 1] *= sy
+    out[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    out[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
     return out
 
 

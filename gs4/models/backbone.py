@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gs4.errors import CheckpointError, ConfigError
+from gs4.models._stem_kernel import depth_stem_input
 
 @dataclass
 class BackboneConfig:
@@ -286,8 +287,6 @@ class RGBDBackbone(nn.Module):
         """
         x = (rgb * 255.0 - 127.0) / 128.0
         if kernel and self.config.depth_geometry and K is not None and depth.device.type == "cpu" and depth.dtype == torch.float32:
-            from gs4.models._stem_kernel import depth_stem_input
-
             assert K.shape == (depth.shape[0], 3, 3), K.shape
             d = depth_stem_input(depth[:, 0].detach().contiguous().numpy(), K.detach().to(torch.float32).contiguous().numpy())
             return x, torch.from_numpy(d)

@@ -37,7 +37,7 @@ from torch import nn
 
 from gs4.config import from_dict
 from gs4.data.classes import SCANNET20_CLASSES
-from gs4.data.frame import Frame
+from gs4.data.frame import Frame, scale_intrinsics
 from gs4.errors import CheckpointError, ConfigError
 from gs4.gaussians import Gaussians
 from gs4.models.attention2d import LocalAttention2d
@@ -213,23 +213,16 @@ class Predictor(nn.Module):
         H, W = rgb.shape[2:]
         w = max(1, round(W * self.config.semantic_scale))
         h = max(1, round(H * self.config.semantic_scale))
-        sx, sy = w / W, h / H
         rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
         depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges
-        K_s = K.clone()
-        K_s[:, 0, 0] *= sx
-        K_s[:, 1, 1] *= sy
-        K_s[:, 0, 2] = (K[:, 0, 2] + 0.5) * sx - 0.5  # OpenCV pixel centres (gs4.data.scale_intrinsics)
-        K_s[:, 1, 2] = (K[:, 1, 2] + 0.5) * sy - 0.5
+        K_s = scale_intrinsics(K, (W, H), (w, h))
         rgb_s, depth_s = pad_to_multiple(rgb_s, depth_s, 32)
         enc, dec = self.backbone(rgb_s, depth_s, K_s)
         g = self.config.subdivide
         out = {}
         for s in stages:
             stride = stage_stride(s) // g
-            valid = token_base(rgb_s, depth_s, stride).valid
-            token_valid = valid if g == 1 else F.max_pool2d(valid[:, None].float(), g)[:, 0] > 0
-            x = self._tokens(s, enc[s - 1], dec[s - 1], token_valid)
+            x = self._tokens(s, enc[s - 1], dec[s - 1], _token_valid(depth_s, s))
             sem = _to_cells(self.sem_head(x), g)  # [B, hp, wp, C] (padded grid)
             out[s] = sem[:, : math.ceil(h / stride), : math.ceil(w / stride)].permute(0, 3, 1, 2)
         return out
@@ -242,9 +235,7 @@ class Predictor(nn.Module):
         stride = stage_stride(stage) // g  # the Gaussians' cell size in pixels
         base = token_base(rgb, depth, stride)
         B, h, w = base.depth.shape  # the Gaussian grid: g x the token grid
-        # A token has depth where any of its cells has.
-        token_valid = base.valid if g == 1 else F.max_pool2d(base.valid[:, None].float(), g)[:, 0] > 0
-        x = self._tokens(stage, enc, dec, token_valid)  # [B, h/g, w/g, F]
+        x = self._tokens(stage, enc, dec, _token_valid(depth, stage))  # [B, h/g, w/g, F]
         geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
         if sem_small is None:
             sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
@@ -312,6 +303,12 @@ class Predictor(nn.Module):
         finally:
             self.train(was_training)
         return batch.gaussians(0, frame.index)
+
+
+def _token_valid(depth: torch.Tensor, stage: int) -> torch.Tensor:
+    """[B, h, w] bool: the stage's tokens with valid depth at any of their pixels (so in any
+    of their cells). depth [B, 1, H, W] (H, W divisible by the stage stride)."""
+    return F.max_pool2d((depth > 0).to(depth.dtype), stage_stride(stage))[:, 0] > 0
 
 
 def _to_cells(t: torch.Tensor, g: int) -> torch.Tensor:
