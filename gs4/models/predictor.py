@@ -20,7 +20,10 @@ depth anywhere raises :class:`~gs4.errors.DataError`.
 
 Semantics: a per-token classifier on f_i (not a Mask2Former query head): at stage 2 and
 320x240 it adds ~0.1 ms, where a query decoder with masked cross-attention would cost a
-large part of the 80 ms budget of a 2-core CPU.
+large part of the 80 ms budget of a 2-core CPU. At inference the class logits come from a
+second pass over the frame at ``semantic_scale`` (half size by default), and with
+``semantic_branch`` from a network of their own trained for semantics only
+(:class:`SemanticBranch`); see :class:`PredictorConfig`.
 """
 
 from __future__ import annotations
@@ -80,11 +83,19 @@ class PredictorConfig:
     subdivide: int = 1
     #: Inference only (eval mode): the class logits come from a second pass over the frame
     #: resized by this factor, resampled to the full-size Gaussian grid; geometry, colour and
-    #: features come from the full-size pass (1 = one pass; training always does one pass).
+    #: features come from the full-size pass (1 = one pass; training always does one pass,
+    #: except with ``semantic_branch``, which always runs at this factor).
     #: The semantic head reads objects better at half size: held-out synthetic, stage 2,
     #: ``benchmarks/predictor.py``: pixel accuracy 76.5 -> 82.1 % and mIoU 36.0 -> 50.0 at
     #: 320x240 (10 scenes); mIoU 15.3 -> 31.5 at 640x480 (3 scenes).
     semantic_scale: float = 0.5
+    #: The class logits come from a network of their own (:class:`SemanticBranch`: a
+    #: backbone, token projections, attention and class head like the main model's) run on
+    #: the frame resized by ``semantic_scale``, in training and inference; the main model's
+    #: class head is then unused. The branch starts as a copy of a trained model's semantic
+    #: path and is trained for semantics only (``static_configs/train_semantic.yaml``), so
+    #: geometry, colour and features stay exactly the main model's.
+    semantic_branch: bool = False
 
     @property
     def num_classes(self) -> int:
@@ -130,7 +141,74 @@ class PredictionBatch:
         )
 
 
-class Predictor(nn.Module):
+class _SemanticPath(nn.Module):
+    """What class logits are computed from: an RGB-D backbone, per-stage token projections,
+    the windowed attention and the class head. The :class:`Predictor` is one (sharing it
+    with geometry); :class:`SemanticBranch` is another, for semantics only."""
+
+    def _build_semantic_path(self, config: PredictorConfig) -> None:
+        self.backbone = RGBDBackbone(config.backbone).channels_last_()
+        Fd = config.feature_dim
+        dec = config.backbone.decoder_dim
+        self.token_proj = nn.ModuleDict(
+            {str(s): nn.Sequential(nn.Linear(self.backbone.enc_channels[s - 1] + dec, Fd), nn.LayerNorm(Fd)) for s in config.stages}
+        )
+        self.attention = LocalAttention2d(Fd, config.attn_layers, config.attn_heads, config.window)
+        self.sem_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, config.subdivide**2 * config.num_classes))
+
+    def _tokens(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, token_valid: torch.Tensor) -> torch.Tensor:
+        """Token features after the local attention: [B, h, w, F] from enc / dec [B, C, h, w]."""
+        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
+        return self.attention(self.token_proj[str(stage)](tokens), token_valid)
+
+    def semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int], scale: float,
+                      subdivide: int) -> dict[int, torch.Tensor]:
+        """Class logits per stage from the frame resized by ``scale``, resampled (bilinear) to
+        the full-size frame's Gaussian-cell grid: {stage: [B, h, w, C]} with (h, w) the
+        padded full-size grid (cells of the padding are zero).
+
+        rgb [B, 3, H, W]; depth [B, 1, H, W]; K [B, 3, 3] of the full-size frame (unpadded).
+        """
+        H, W = rgb.shape[2:]
+        w = max(1, round(W * scale))
+        h = max(1, round(H * scale))
+        if (w, h) != (W, H):
+            rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
+            depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges
+            K_s = scale_intrinsics(K, (W, H), (w, h))
+        else:
+            rgb_s, depth_s, K_s = rgb, depth, K
+        rgb_s, depth_s = pad_to_multiple(rgb_s, depth_s, 32)
+        enc, dec = self.backbone(rgb_s, depth_s, K_s)
+        g = subdivide
+        Hp, Wp = H + (-H) % 32, W + (-W) % 32
+        out = {}
+        for s in stages:
+            stride = stage_stride(s) // g
+            x = self._tokens(s, enc[s - 1], dec[s - 1], _token_valid(depth_s, s))
+            sem = _to_cells(self.sem_head(x), g)  # [B, hp, wp, C] (padded grid of the pass)
+            sem = sem[:, : math.ceil(h / stride), : math.ceil(w / stride)].permute(0, 3, 1, 2)
+            hr, wr = math.ceil(H / stride), math.ceil(W / stride)  # the full-size cells of the unpadded image
+            if sem.shape[2:] != (hr, wr):
+                sem = F.interpolate(sem, size=(hr, wr), mode="bilinear", align_corners=False)
+            out[s] = F.pad(sem, (0, Wp // stride - wr, 0, Hp // stride - hr)).permute(0, 2, 3, 1)
+        return out
+
+
+class SemanticBranch(_SemanticPath):
+    """The class-logit network of a ``semantic_branch`` predictor (see :class:`PredictorConfig`)."""
+
+    def __init__(self, config: PredictorConfig) -> None:
+        super().__init__()
+        self.config = config
+        self._build_semantic_path(config)
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int], scale: float) -> dict[int, torch.Tensor]:
+        """:meth:`semantic_pass` (so DistributedDataParallel can wrap the branch for its training)."""
+        return self.semantic_pass(rgb, depth, K, stages, scale, self.config.subdivide)
+
+
+class Predictor(_SemanticPath):
     """The Gaussian Prediction Model (see the module docstring)."""
 
     def __init__(self, config: PredictorConfig) -> None:
@@ -145,18 +223,14 @@ class Predictor(nn.Module):
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         self.config = config
-        self.backbone = RGBDBackbone(config.backbone).channels_last_()
+        self._build_semantic_path(config)
         Fd = config.feature_dim
-        dec = config.backbone.decoder_dim
-        self.token_proj = nn.ModuleDict(
-            {str(s): nn.Sequential(nn.Linear(self.backbone.enc_channels[s - 1] + dec, Fd), nn.LayerNorm(Fd)) for s in config.stages}
-        )
-        self.attention = LocalAttention2d(Fd, config.attn_layers, config.attn_heads, config.window)
-        g2 = config.subdivide**2
-        self.geo_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, g2 * _GEO_DIM))
+        self.geo_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, config.subdivide**2 * _GEO_DIM))
         nn.init.zeros_(self.geo_head[-1].weight)
         nn.init.zeros_(self.geo_head[-1].bias)
-        self.sem_head = nn.Sequential(nn.Linear(Fd, Fd), nn.GELU(), nn.Linear(Fd, g2 * config.num_classes))
+        self.sem_branch = SemanticBranch(config) if config.semantic_branch else None
+        if self.sem_branch is not None:
+            self.sem_head.requires_grad_(False)  # unused: the branch gives the class logits
         self.fused = False
 
     @property
@@ -180,8 +254,9 @@ class Predictor(nn.Module):
         (OpenCV convention); T_world_camera [B, 4, 4]. ``stage`` an int gives one
         :class:`PredictionBatch`; a list gives ``{stage: PredictionBatch}`` from one
         backbone pass. Images of any size are padded to a multiple of 32 (padding has no
-        depth, so it makes no Gaussians). In eval mode with ``semantic_scale`` < 1 the class
-        logits come from a second pass over the resized frame (see :class:`PredictorConfig`).
+        depth, so it makes no Gaussians). With a semantic branch, and in eval mode with
+        ``semantic_scale`` < 1, the class logits come from a second pass over the resized
+        frame (see :class:`PredictorConfig`).
         """
         B = rgb.shape[0]
         assert rgb.ndim == 4 and rgb.shape[1] == 3, rgb.shape
@@ -192,44 +267,20 @@ class Predictor(nn.Module):
         for s in stages:
             if s not in self.config.stages:
                 raise ValueError(f"stage {s} is not one this model predicts at; it has {self.config.stages}")
-        H, W = rgb.shape[2:]
         K = K.to(rgb.dtype)
         T_world_camera = T_world_camera.to(rgb.dtype)
-        sem = self._semantic_pass(rgb, depth, K, stages) if self.config.semantic_scale < 1.0 and not self.training else {}
+        sem = {}
+        if self.sem_branch is not None:
+            sem = self.sem_branch(rgb, depth, K, stages, self.config.semantic_scale)
+        elif self.config.semantic_scale < 1.0 and not self.training:
+            sem = self.semantic_pass(rgb, depth, K, stages, self.config.semantic_scale, self.config.subdivide)
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
-        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, (H, W), sem.get(s)) for s in stages}
+        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s)) for s in stages}
         return out[stage] if isinstance(stage, int) else out
 
-    def _tokens(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, token_valid: torch.Tensor) -> torch.Tensor:
-        """Token features after the local attention: [B, h, w, F] from enc / dec [B, C, h, w]."""
-        tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
-        return self.attention(self.token_proj[str(stage)](tokens), token_valid)
-
-    def _semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int]) -> dict[int, torch.Tensor]:
-        """Class logits per stage from the frame resized by ``semantic_scale``: {stage: [B, C, h, w]}
-        on that pass's Gaussian-cell grid of the unpadded image (rgb [B, 3, H, W]; depth
-        [B, 1, H, W]; K [B, 3, 3] of the full-size image)."""
-        H, W = rgb.shape[2:]
-        w = max(1, round(W * self.config.semantic_scale))
-        h = max(1, round(H * self.config.semantic_scale))
-        rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
-        depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges
-        K_s = scale_intrinsics(K, (W, H), (w, h))
-        rgb_s, depth_s = pad_to_multiple(rgb_s, depth_s, 32)
-        enc, dec = self.backbone(rgb_s, depth_s, K_s)
-        g = self.config.subdivide
-        out = {}
-        for s in stages:
-            stride = stage_stride(s) // g
-            x = self._tokens(s, enc[s - 1], dec[s - 1], _token_valid(depth_s, s))
-            sem = _to_cells(self.sem_head(x), g)  # [B, hp, wp, C] (padded grid)
-            out[s] = sem[:, : math.ceil(h / stride), : math.ceil(w / stride)].permute(0, 3, 1, 2)
-        return out
-
     def _decode(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor,
-                K: torch.Tensor, T_world_camera: torch.Tensor, size: tuple[int, int],
-                sem_small: torch.Tensor | None = None) -> PredictionBatch:
+                K: torch.Tensor, T_world_camera: torch.Tensor, sem: torch.Tensor | None = None) -> PredictionBatch:
         cfg = self.config
         g = cfg.subdivide
         stride = stage_stride(stage) // g  # the Gaussians' cell size in pixels
@@ -237,12 +288,9 @@ class Predictor(nn.Module):
         B, h, w = base.depth.shape  # the Gaussian grid: g x the token grid
         x = self._tokens(stage, enc, dec, _token_valid(depth, stage))  # [B, h/g, w/g, F]
         geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
-        if sem_small is None:
+        if sem is None:
             sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
-        else:  # the semantic pass's logits, resampled to this grid's cells of the unpadded image
-            hr, wr = math.ceil(size[0] / stride), math.ceil(size[1] / stride)
-            sem = F.interpolate(sem_small, size=(hr, wr), mode="bilinear", align_corners=False)
-            sem = F.pad(sem, (0, w - wr, 0, h - hr)).permute(0, 2, 3, 1)
+        assert sem.shape[1:3] == (h, w), (sem.shape, h, w)  # else the semantic pass's, on this grid
         x = x.repeat_interleave(g, dim=1).repeat_interleave(g, dim=2) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
         z0 = base.depth
@@ -282,8 +330,9 @@ class Predictor(nn.Module):
         training or saving as a checkpoint).
         """
         self.eval()
-        fuse_batchnorm_(self.backbone)
-        simplify_for_inference_(self.backbone)
+        for backbone in [self.backbone] + ([self.sem_branch.backbone] if self.sem_branch is not None else []):
+            fuse_batchnorm_(backbone)
+            simplify_for_inference_(backbone)
         self.fused = True
         return self
 
@@ -323,16 +372,21 @@ def _to_cells(t: torch.Tensor, g: int) -> torch.Tensor:
 def expand_state(state: dict, config: PredictorConfig, target: PredictorConfig) -> dict:
     """A checkpoint's model state (of ``config``) made to fit a model of ``target`` that grows it.
 
-    Two growths keep what the checkpoint predicts, for fine-tuning a trained model:
+    Three growths keep what the checkpoint predicts, for fine-tuning a trained model:
 
     - ``subdivide`` 1 -> g: every cell's rows of the geometry and semantic heads' last
       layers start as copies of its token's, so every cell gets its token's corrections
       (starting from the cell's own pixel, colour and depth);
     - ``backbone.depth_geometry`` off -> on: the depth stem's new input channels (height,
-      normal) start with zero weights.
+      normal) start with zero weights;
+    - ``semantic_branch`` off -> on: the branch starts as a copy of the model's semantic
+      path (backbone, token projections, attention, class head), so with the same
+      ``semantic_scale`` its class logits are the model's own semantic pass's.
 
     Anything else must already match (see :func:`check_compatible`).
     """
+    if config.semantic_branch and not target.semantic_branch:
+        raise CheckpointError("a model with a semantic branch cannot be turned into one without it")
     out = dict(state)
     if target.subdivide != config.subdivide:
         if config.subdivide != 1:
@@ -345,6 +399,9 @@ def expand_state(state: dict, config: PredictorConfig, target: PredictorConfig) 
             raise CheckpointError("a model with backbone.depth_geometry cannot be turned into one without it")
         w = state["backbone.depth_stem.0.weight"]  # [16, 2, 3, 3]
         out["backbone.depth_stem.0.weight"] = torch.cat([w, w.new_zeros((w.shape[0], 4) + tuple(w.shape[2:]))], dim=1)
+    if target.semantic_branch and not config.semantic_branch:
+        path = ("backbone.", "token_proj.", "attention.", "sem_head.")
+        out.update({f"sem_branch.{k}": v.clone() for k, v in out.items() if k.startswith(path)})
     return out
 
 
@@ -388,7 +445,7 @@ def _config_from_checkpoint(ckpt: dict, path: Path) -> PredictorConfig:
 
 #: Architecture keys added after version-1 checkpoints were first written, with the value a
 #: checkpoint without them means (its old behaviour).
-_ADDED_KEYS = {"subdivide": 1, "depth_geometry": False}
+_ADDED_KEYS = {"subdivide": 1, "depth_geometry": False, "semantic_branch": False}
 
 
 def check_compatible(ckpt: dict, path: Path, expect: PredictorConfig | None) -> None:
@@ -446,13 +503,14 @@ def start_from_checkpoint(model: Predictor, checkpoint: str | Path) -> None:
     """Load a checkpoint's weights into ``model`` (in place) to start a training from them.
 
     The checkpoint must match the model's config except where the model grows it
-    (:func:`expand_state`: ``subdivide`` from 1, ``backbone.depth_geometry`` switched on);
+    (:func:`expand_state`: ``subdivide`` from 1, ``backbone.depth_geometry`` or
+    ``semantic_branch`` switched on);
     anything else that differs is a CheckpointError.
     """
     path = Path(checkpoint)
     ckpt = read_checkpoint(path)
     cfg = _config_from_checkpoint(ckpt, path)
-    as_stored = dataclasses.replace(model.config, subdivide=cfg.subdivide,
+    as_stored = dataclasses.replace(model.config, subdivide=cfg.subdivide, semantic_branch=cfg.semantic_branch,
                                     backbone=dataclasses.replace(model.config.backbone, depth_geometry=cfg.backbone.depth_geometry))
     check_compatible(ckpt, path, as_stored)
     load_state_checked(model, expand_state(ckpt["model"], cfg, model.config), path)

@@ -13,6 +13,11 @@ the input view also sees (:func:`gs4.train.losses.covisibility_mask`), with the 
 trained in every step (one backbone pass). A resolution curriculum (``curriculum``: phases
 of steps at a resolution) scales the paper's 256 -> 480 -> 640 schedule to a CPU.
 
+``train_part: semantic_branch`` trains only the semantic branch of a ``model.semantic_branch``
+predictor (:class:`gs4.models.predictor.SemanticBranch`), started from ``init_checkpoint``
+(the branch as a copy of its semantic path): the per-cell segmentation CE of the branch's
+logits resampled to the full-size cell grid, nothing rendered, every other weight frozen.
+
 Runs: a progress bar, a JSONL log (``log.jsonl``), ``last.pt`` every ``ckpt_every_s``
 seconds and at the end (resumed automatically), a validation pass on separate training-
 distribution seeds every ``val_every`` steps, the exported model ``predictor.pt`` (fp16) and
@@ -38,7 +43,7 @@ from gs4.config import dump_config, load_config, to_dict, with_overrides
 from gs4.data.synthetic.spec import HELD_OUT_SEED_START
 from gs4.errors import ConfigError, DataError
 from gs4.metrics import class_iou, confusion_matrix, miou, psnr
-from gs4.models.baseline import BaselinePredictor
+from gs4.models.baseline import BaselinePredictor, stage_stride
 from gs4.models.predictor import Predictor, PredictorConfig, predictor_state, start_from_checkpoint
 from gs4.train.common import (
     DistInfo,
@@ -102,6 +107,10 @@ class CurriculumPhase:
     steps: int = 1000
     width: int = 160
     height: int = 120
+    #: Semantic-branch training only: the branch's input scale in this phase (0 = the
+    #: model's ``semantic_scale``). A 320x240 frame at scale 1 shows the branch what a
+    #: 640x480 frame at 0.5 shows it.
+    semantic_scale: float = 0.0
 
 
 @dataclass
@@ -137,10 +146,28 @@ class TrainPredictorConfig:
     #: depth-geometry inputs are added (:func:`gs4.models.predictor.expand_state`).
     #: Ignored when resuming.
     init_checkpoint: str = ""
+    #: What trains: "all" (the whole model) or "semantic_branch" (only the semantic branch
+    #: of a ``model.semantic_branch`` model, from ``init_checkpoint``; see the module docstring).
+    train_part: str = "all"
+
+    def __post_init__(self) -> None:
+        if self.train_part not in TRAIN_PARTS:
+            raise ConfigError(f"train_part: {self.train_part!r} is not one of {list(TRAIN_PARTS)}")
+        for i, p in enumerate(self.curriculum):
+            if p.semantic_scale and (self.train_part != "semantic_branch" or not 0.0 < p.semantic_scale <= 1.0):
+                raise ConfigError(f"curriculum[{i}].semantic_scale = {p.semantic_scale}: only for train_part semantic_branch, in (0, 1]")
+        if self.train_part == "semantic_branch":
+            if not self.model.semantic_branch:
+                raise ConfigError("train_part semantic_branch: the model has no branch (set model.semantic_branch: true)")
+            if not self.init_checkpoint:
+                raise ConfigError("train_part semantic_branch: init_checkpoint must name the trained predictor it starts from")
 
     @property
     def total_steps(self) -> int:
         return sum(p.steps for p in self.curriculum)
+
+
+TRAIN_PARTS = ("all", "semantic_branch")
 
 
 # -- scene cache ------------------------------------------------------------------------
@@ -349,6 +376,27 @@ def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossW
     return terms
 
 
+def semantic_branch_loss(branch: nn.Module, batch: Batch, stages: list[int], scale: float, weights: LossWeights) -> dict[str, torch.Tensor]:
+    """Segmentation loss of a semantic branch (``train_part: semantic_branch``): the soft CE of
+    its logits on the full-size Gaussian-cell grid (what inference resamples them to) against
+    each cell's label fractions, over the cells with valid depth (the ones that get a
+    Gaussian); mean over stages."""
+    net = branch.module if hasattr(branch, "module") else branch
+    sem = branch(batch.rgb, batch.depth, batch.K, stages, scale)
+    B, H, W = batch.labels.shape
+    ph, pw = (-H) % 32, (-W) % 32
+    labels = torch.nn.functional.pad(batch.labels, (0, pw, 0, ph), value=255)
+    depth = torch.nn.functional.pad(batch.depth, (0, pw, 0, ph))
+    C = net.config.num_classes
+    seg = 0.0
+    for s in stages:
+        stride = stage_stride(s) // net.config.subdivide
+        target = token_label_distribution(labels, stride, C).reshape(B, -1, C)
+        valid = torch.nn.functional.max_pool2d((depth > 0).float(), stride)[:, 0].reshape(B, -1) > 0
+        seg = seg + token_seg_loss(sem[s].reshape(B, -1, C), target, valid) / len(stages)
+    return {"token_seg": seg, "total": weights.token_seg * seg}
+
+
 # -- evaluation ---------------------------------------------------------------------------
 @torch.no_grad()
 def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: str = "auto") -> dict[str, float]:
@@ -414,7 +462,9 @@ def scene_frame_pairs(scene: Scene, width: int, height: int, offset: int, step: 
 
 
 # -- the loop ------------------------------------------------------------------------------
-def _param_groups(model: Predictor, cfg: TrainPredictorConfig) -> list[dict]:
+def _param_groups(model: nn.Module, cfg: TrainPredictorConfig) -> list[dict]:
+    """The trainable parameters of a Predictor or SemanticBranch: the pretrained encoder blocks
+    (at ``backbone_lr_scale``) and the rest."""
     pre, rest = [], []
     pretrained = cfg.model.backbone.pretrained != "none"
     for name, p in model.named_parameters():
@@ -428,7 +478,7 @@ def _param_groups(model: Predictor, cfg: TrainPredictorConfig) -> list[dict]:
     return groups
 
 
-def _is_pretrained_stage(model: Predictor, name: str) -> bool:
+def _is_pretrained_stage(model: nn.Module, name: str) -> bool:
     """Whether a parameter of backbone.stages belongs to a block taken from the pretrained net."""
     parts = name.split(".")
     stage = model.backbone.stages[int(parts[2])]
@@ -499,7 +549,14 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
     model = Predictor(cfg.model).to(info.device)
     if cfg.init_checkpoint and not (resume and (out / "last.pt").is_file()):
         start_from_checkpoint(model, cfg.init_checkpoint)
-    groups = _param_groups(model, cfg)
+    branch_only = cfg.train_part == "semantic_branch"
+    trained: nn.Module = model
+    if branch_only:
+        for name, p in model.named_parameters():
+            if not name.startswith("sem_branch."):
+                p.requires_grad_(False)
+        trained = model.sem_branch
+    groups = _param_groups(trained, cfg)
     opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     step = 0
     log = MetricsLog(out / "log.jsonl", enabled=info.is_main)
@@ -514,9 +571,9 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             set_rng_state(state["rng"][info.rank]["torch_etc"])
             rng.bit_generator.state = state["rng"][info.rank]["numpy_gen"]
         log.truncate_after(step)
-    ddp_model: nn.Module = model
+    ddp_model: nn.Module = trained
     if info.distributed:
-        ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[info.device.index] if info.device.type == "cuda" else None)
+        ddp_model = nn.parallel.DistributedDataParallel(trained, device_ids=[info.device.index] if info.device.type == "cuda" else None)
 
     def save(path: Path) -> None:
         rng_all = [{"torch_etc": rng_state(), "numpy_gen": rng.bit_generator.state}]
@@ -543,10 +600,13 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
         t0 = time.perf_counter()
         batch = draw_batch(scenes, cfg.data, cfg.batch_size, phase.width, phase.height, rng)
         t_data = time.perf_counter() - t0
-        terms = batch_loss(ddp_model, batch, stages, cfg.loss, cfg.render_backend)
+        if branch_only:
+            terms = semantic_branch_loss(ddp_model, batch, stages, phase.semantic_scale or cfg.model.semantic_scale, cfg.loss)
+        else:
+            terms = batch_loss(ddp_model, batch, stages, cfg.loss, cfg.render_backend)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
-        gnorm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        gnorm = float(nn.utils.clip_grad_norm_(trained.parameters(), cfg.grad_clip))
         opt.step()
         step += 1
         dt = time.perf_counter() - t0
@@ -556,8 +616,11 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             rec = all_reduce_mean(rec, info)
             rec.update({"step": step, "split": "train", "lr": lr, "grad_norm": gnorm, "res": f"{phase.width}x{phase.height}",
                         "sec_per_step": dt, "sec_data": t_data, "scenes": len(scenes), "wall_min": (time.monotonic() - t_start) / 60})
+            if branch_only:
+                rec["semantic_scale"] = phase.semantic_scale or cfg.model.semantic_scale
             log.write(rec)
-            bar.set_postfix(loss=f"{rec['total']:.4f}", mse=f"{rec['rgb_mse']:.4f}", d=f"{rec['depth_l1']:.3f}")
+            bar.set_postfix(loss=f"{rec['total']:.4f}", **({"seg": f"{rec['token_seg']:.4f}"} if branch_only else
+                                                        {"mse": f"{rec['rgb_mse']:.4f}", "d": f"{rec['depth_l1']:.3f}"}))
         if info.is_main and (step % cfg.val_every == 0 or step == cfg.total_steps):
             model.eval()
             rec = {"step": step, "split": "val"}
@@ -576,8 +639,9 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             t_ckpt = time.monotonic()
             if info.is_main:
                 save_checkpoint(out / "predictor.pt", predictor_state(model, step, half=True))
-                plot_curves(log.read(), out / "curve.png", ("total", "rgb_mse", "depth_l1", "token_seg", "psnr_in_s2", "miou_in_s2"),
-                            title=f"predictor training ({out.name})")
+                keys = (("token_seg", "miou_in_s2", "miou_gt_in_s2", "pixel_acc_in_s2") if branch_only else
+                        ("total", "rgb_mse", "depth_l1", "token_seg", "psnr_in_s2", "miou_in_s2"))
+                plot_curves(log.read(), out / "curve.png", keys, title=f"predictor training ({out.name})")
         if stop:
             break
     bar.close()

@@ -14,7 +14,7 @@ from gs4.errors import CheckpointError, ConfigError, DataError
 from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
 from gs4.models.attention2d import LocalAttention2d
 from gs4.models.backbone import BackboneConfig, RGBDBackbone, simplify_for_inference_, wheel_weights_path
-from gs4.models.predictor import frame_tensors, predictor_state
+from gs4.models.predictor import frame_tensors, predictor_state, start_from_checkpoint
 from gs4.train.common import save_checkpoint
 
 
@@ -163,7 +163,7 @@ def test_semantic_pass_at_half_size(model):
     tm = copy.deepcopy(model)
     tm.config = replace(tm.config, semantic_scale=0.5)
     calls = []
-    tm._semantic_pass = lambda *a: calls.append(a) or {}
+    tm.semantic_pass = lambda *a: calls.append(a) or {}
     tm.train().forward_tensors(*_tensors(f), stage=3)
     assert not calls
     tm.eval().forward_tensors(*_tensors(f), stage=3)
@@ -181,6 +181,40 @@ def test_semantic_pass_at_half_size(model):
     for bad in (0.0, 1.5):
         with pytest.raises(ConfigError, match="semantic_scale"):
             Predictor(replace(PredictorConfig(), semantic_scale=bad))
+
+
+def test_semantic_branch_starts_as_the_semantic_pass_and_leaves_geometry_alone(tmp_path, model):
+    """A semantic branch grown from a checkpoint gives that model's semantic-pass logits; its own
+    weights then move the class logits only, in train mode too; the branch round-trips."""
+    path = tmp_path / "p.pt"
+    save_checkpoint(path, predictor_state(model))
+    branch = Predictor(replace(model.config, semantic_branch=True))
+    start_from_checkpoint(branch, path)
+    branch.eval()
+    f = _frame(w=128, h=96, hole=True)
+    ref = model.predict(f, stage=2)
+    got = branch.predict(f, stage=2)
+    for name in ("means", "scales", "colors", "features", "sem_logits"):
+        torch.testing.assert_close(getattr(got, name), getattr(ref, name))
+    with torch.no_grad():
+        branch.sem_branch.sem_head[-1].bias += torch.linspace(-1.0, 1.0, branch.sem_branch.sem_head[-1].bias.numel())
+    moved = branch.predict(f, stage=2)
+    assert not torch.allclose(moved.sem_logits, ref.sem_logits)
+    for name in ("means", "scales", "colors", "features"):
+        torch.testing.assert_close(getattr(moved, name), getattr(ref, name))
+    # Train mode also takes the class logits from the branch (a copy: train mode updates BatchNorm statistics).
+    tm = copy.deepcopy(branch).train()
+    calls = []
+    tm.sem_branch.semantic_pass = lambda *a: calls.append(a) or {}
+    tm.forward_tensors(*_tensors(f), stage=2)
+    assert len(calls) == 1
+    assert not any(p.requires_grad for p in branch.sem_head.parameters())  # the main class head is unused
+    save_checkpoint(tmp_path / "b.pt", predictor_state(branch))
+    loaded = load_predictor(tmp_path / "b.pt")
+    assert loaded.config.semantic_branch
+    torch.testing.assert_close(loaded.predict(f, stage=2).sem_logits, moved.sem_logits, atol=1e-4, rtol=1e-4)
+    with pytest.raises(CheckpointError, match="semantic branch"):
+        start_from_checkpoint(Predictor(model.config), tmp_path / "b.pt")
 
 
 def test_window_attention_is_local():
@@ -355,12 +389,20 @@ def test_depth_stem_kernel_matches_torch_reference():
     assert bool((d_k[0, 3:, 6:11, 8:19] == 0).all()) and float(d_k[:, 3:].abs().sum()) > 0
 
 
-def test_shipped_checkpoint_is_the_dense_model_and_g1_reads_as_one_per_token():
-    """The shipped predictor subdivides with depth geometry; the kept one-per-token start does not."""
+def test_shipped_checkpoint_is_the_dense_model_with_a_semantic_branch():
+    """The shipped predictor subdivides with depth geometry and has a semantic branch; its main
+    weights are the kept dense model's (the branch's start), and the one-per-token start reads
+    as one per token."""
     from gs4.models.predictor import DEFAULT_CHECKPOINT
 
     shipped = load_predictor(fuse=False)
-    assert shipped.config.subdivide == 2 and shipped.config.backbone.depth_geometry
+    assert shipped.config.subdivide == 2 and shipped.config.backbone.depth_geometry and shipped.config.semantic_branch
+    dense = load_predictor(DEFAULT_CHECKPOINT.with_name("predictor_dense.pt"), fuse=False)
+    assert not dense.config.semantic_branch
+    main = {k: v for k, v in shipped.state_dict().items() if not k.startswith("sem_branch.")}
+    assert main.keys() == dense.state_dict().keys()
+    for k, v in dense.state_dict().items():
+        torch.testing.assert_close(main[k], v, rtol=0, atol=0)
     g1 = DEFAULT_CHECKPOINT.with_name("predictor_g1.pt")
     with pytest.raises(CheckpointError, match=r"subdivide: checkpoint has 1, expected 2.*depth_geometry: checkpoint has False, expected True"):
         load_predictor(g1, expect=shipped.config)

@@ -181,3 +181,40 @@ def test_evaluate_frames_semantic_scores():
     assert ev["pixel_acc_in"] == pytest.approx(50.0)
     assert ev["miou_gt_in"] == pytest.approx(25.0)  # wall IoU 0.5, floor 0
     assert ev["miou_in"] == pytest.approx(25.0)
+
+
+def test_semantic_branch_training_moves_only_the_branch(tmp_path):
+    """train_part semantic_branch: from a checkpoint, only the branch's weights change; the
+    phases' semantic_scale reaches the loss; bad settings are named."""
+    from dataclasses import replace
+
+    from gs4.config import from_dict
+    from gs4.models.predictor import Predictor, predictor_state
+    from gs4.train.common import save_checkpoint
+
+    cfg = _tiny_config(tmp_path, steps=2)
+    torch.manual_seed(0)
+    start = tmp_path / "start.pt"
+    save_checkpoint(start, predictor_state(Predictor(cfg.model), half=True))
+    d = to_dict(cfg)
+    d["model"]["semantic_branch"] = True
+    d["data"]["views"] = 1
+    d.update(train_part="semantic_branch", init_checkpoint=str(start), lr=0.01, val_every=100,
+             curriculum=[{"steps": 2, "width": 64, "height": 48}, {"steps": 1, "width": 64, "height": 48, "semantic_scale": 1.0}])
+    out = train(from_dict(TrainPredictorConfig, d))
+    before = torch.load(start, weights_only=False)["model"]
+    after = torch.load(out / "predictor.pt", weights_only=False)["model"]
+    assert set(after) == set(before) | {f"sem_branch.{k}" for k in before if k.split(".")[0] in ("backbone", "token_proj", "attention", "sem_head")}
+    for k, v in before.items():
+        torch.testing.assert_close(after[k], v, rtol=0, atol=0)  # the main model is the checkpoint's
+    moved = [k for k in after if k.startswith("sem_branch.") and not torch.equal(after[k], before[k[len("sem_branch."):]])]
+    assert any(k.startswith("sem_branch.sem_head.") for k in moved) and any(k.startswith("sem_branch.backbone.") for k in moved)
+    recs = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if '"train"' in line]
+    assert [r["semantic_scale"] for r in recs] == [0.5, 0.5, 1.0] and all(np.isfinite(r["token_seg"]) for r in recs)
+    assert load_predictor(out / "predictor.pt").config.semantic_branch
+    with pytest.raises(ConfigError, match="train_part"):
+        replace(cfg, train_part="heads")
+    with pytest.raises(ConfigError, match="no branch"):
+        replace(cfg, train_part="semantic_branch", init_checkpoint=str(start))
+    with pytest.raises(ConfigError, match=r"curriculum\[0\].semantic_scale"):
+        replace(cfg, curriculum=[replace(cfg.curriculum[0], semantic_scale=0.5)])
