@@ -2,7 +2,8 @@
 # The Gaussian Refinement Network on built-in synthetic scenes (training seeds only:
 # 0 .. num_scenes - 1, validation on the next val_scenes seeds; held-out seeds >= 1_000_000
 # are never used). Progressive schedule: windows of 2 -> 4 -> 8 frames.
-predictor_checkpoint: checkpoints/predictor.pt
+predictor_checkpoint: checkpoints/predictor_dense.pt  # the predictor the shipped refiner was trained with
+                                                     # (checkpoints/predictor.pt is it plus the semantic branch)
 seed_start: 0
 num_scenes: 12
 val_scenes: 2
