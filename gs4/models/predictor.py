@@ -161,8 +161,7 @@ class _SemanticPath(nn.Module):
         tokens = torch.cat([enc, dec], dim=1).permute(0, 2, 3, 1)  # [B, h, w, Ce + D]
         return self.attention(self.token_proj[str(stage)](tokens), token_valid)
 
-    def semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int], scale: float,
-                      subdivide: int) -> dict[int, torch.Tensor]:
+    def semantic_pass(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int], scale: float) -> dict[int, torch.Tensor]:
         """Class logits per stage from the frame resized by ``scale``, resampled (bilinear) to
         the full-size frame's Gaussian-cell grid: {stage: [B, h, w, C]} with (h, w) the
         padded full-size grid (cells of the padding are zero).
@@ -180,7 +179,7 @@ class _SemanticPath(nn.Module):
             rgb_s, depth_s, K_s = rgb, depth, K
         rgb_s, depth_s = pad_to_multiple(rgb_s, depth_s, 32)
         enc, dec = self.backbone(rgb_s, depth_s, K_s)
-        g = subdivide
+        g = self.config.subdivide
         Hp, Wp = H + (-H) % 32, W + (-W) % 32
         out = {}
         for s in stages:
@@ -205,7 +204,7 @@ class SemanticBranch(_SemanticPath):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, stages: list[int], scale: float) -> dict[int, torch.Tensor]:
         """:meth:`semantic_pass` (so DistributedDataParallel can wrap the branch for its training)."""
-        return self.semantic_pass(rgb, depth, K, stages, scale, self.config.subdivide)
+        return self.semantic_pass(rgb, depth, K, stages, scale)
 
 
 class Predictor(_SemanticPath):
@@ -273,7 +272,7 @@ class Predictor(_SemanticPath):
         if self.sem_branch is not None:
             sem = self.sem_branch(rgb, depth, K, stages, self.config.semantic_scale)
         elif self.config.semantic_scale < 1.0 and not self.training:
-            sem = self.semantic_pass(rgb, depth, K, stages, self.config.semantic_scale, self.config.subdivide)
+            sem = self.semantic_pass(rgb, depth, K, stages, self.config.semantic_scale)
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
         out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s)) for s in stages}

@@ -114,7 +114,7 @@ def render_silhouette(
         return z, z.clone()
     s = config.covisibility_downsample
     w_s, h_s = max(1, width // s), max(1, height // s)
-    K_s = torch.as_tensor(scale_intrinsics(K.detach().cpu().double().numpy(), (width, height), (w_s, h_s)), dtype=g.means.dtype, device=dev)
+    K_s = scale_intrinsics(K.detach().double(), (width, height), (w_s, h_s)).to(g.means)
     viewmat = invert_se3(T_world_camera.to(g.means))[None]
     with torch.no_grad():
         _, alpha, depth = rasterize(
