@@ -31,6 +31,10 @@ class LossWeights:
     depth_l1: float = 1.0
     semantic_ce: float = 0.1
     token_seg: float = 1.0
+    # class balance of the segmentation CE (token_seg): each class is weighted by its pixel
+    # frequency in the training scenes to the power -class_balance (0: unweighted, 0.5:
+    # inverse square root, 1: inverse frequency), see :func:`class_balance_weights`
+    class_balance: float = 0.0
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -90,17 +94,48 @@ def token_label_distribution(labels: torch.Tensor, stride: int, num_classes: int
     return (pooled / total.clamp_min(1.0)).permute(0, 2, 3, 1)
 
 
-def token_seg_loss(sem_logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def token_seg_loss(sem_logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                   class_weights: torch.Tensor | None = None) -> torch.Tensor:
     """Soft cross-entropy of token class logits against patch label fractions.
 
-    sem_logits [B, T, C]; target [B, T, C] (rows summing to 1, or 0 when unlabelled); valid [B, T].
+    sem_logits [B, T, C]; target [B, T, C] (rows summing to 1, or 0 when unlabelled); valid [B, T];
+    class_weights [C] or None (each class's term is scaled by its weight; see
+    :func:`class_balance_weights`, whose weights average 1 over the training pixels, so the
+    loss keeps its scale).
     """
     assert sem_logits.shape == target.shape and valid.shape == sem_logits.shape[:2], (sem_logits.shape, target.shape, valid.shape)
     keep = valid & (target.sum(-1) > 0.5)
     if not bool(keep.any()):
         return sem_logits.sum() * 0.0
     logp = F.log_softmax(sem_logits[keep], dim=-1)
-    return -(target[keep] * logp).sum(-1).mean()
+    t = target[keep]
+    if class_weights is not None:
+        assert class_weights.shape == (sem_logits.shape[-1],), (class_weights.shape, sem_logits.shape)
+        t = t * class_weights.to(t)
+    return -(t * logp).sum(-1).mean()
+
+
+def class_balance_weights(counts: torch.Tensor, power: float, max_ratio: float = 10.0) -> torch.Tensor:
+    """Class weights of the segmentation CE from the training pixel counts.
+
+    counts [C] (pixels per class). A seen class gets freq ** -power, clipped to within
+    ``max_ratio`` of the median seen class's weight either way; a class never seen gets the
+    largest weight (it has no pixels to weigh, but a test never sees a 0 there). The weights
+    are scaled so their mean over the training pixels is 1. power 0 gives all ones. Returns [C].
+    """
+    assert counts.ndim == 1 and power >= 0.0, (counts.shape, power)
+    counts = counts.double()
+    seen = counts > 0
+    if power == 0.0 or not bool(seen.any()):
+        return torch.ones_like(counts, dtype=torch.float32)
+    freq = counts / counts.sum()
+    w = torch.zeros_like(freq)
+    w[seen] = freq[seen] ** -power
+    med = torch.quantile(w[seen], 0.5)
+    w[seen] = w[seen].clamp(med / max_ratio, med * max_ratio)
+    w[~seen] = w[seen].max()
+    w = w / (w * freq).sum()
+    return w.float()
 
 
 def covisibility_mask(depth_tgt: torch.Tensor, K_tgt: torch.Tensor, T_world_tgt: torch.Tensor, depth_src: torch.Tensor,

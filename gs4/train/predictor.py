@@ -65,6 +65,7 @@ from gs4.train.losses import (
     covisibility_mask,
     render_views,
     rendering_losses,
+    class_balance_weights,
     token_label_distribution,
     token_seg_loss,
 )
@@ -161,6 +162,8 @@ class TrainPredictorConfig:
                 raise ConfigError("train_part semantic_branch: the model has no branch (set model.semantic_branch: true)")
             if not self.init_checkpoint:
                 raise ConfigError("train_part semantic_branch: init_checkpoint must name the trained predictor it starts from")
+        if not 0.0 <= self.loss.class_balance <= 1.0:
+            raise ConfigError(f"loss.class_balance = {self.loss.class_balance}: expected a power in [0, 1] (0 = unweighted)")
 
     @property
     def total_steps(self) -> int:
@@ -251,6 +254,16 @@ def prepare_scenes(seeds: list[int], cfg: PredictorDataConfig, show: bool = True
 
 
 # -- samples ----------------------------------------------------------------------------
+def scene_class_counts(scenes: list[Scene], num_classes: int) -> torch.Tensor:
+    """Labelled pixels with valid depth per class over every frame of the scenes: [C] int64
+    (the counts behind ``loss.class_balance``; label 255 and labels >= C are not counted)."""
+    counts = np.zeros(num_classes, np.int64)
+    for sc in scenes:
+        lab = sc.labels[sc.depth > 0]
+        counts += np.bincount(lab[lab < num_classes], minlength=num_classes)[:num_classes]
+    return torch.from_numpy(counts)
+
+
 def resize_views(scene: Scene, idx: list[int], width: int, height: int) -> tuple[np.ndarray, ...]:
     """Frames idx of a scene at width x height: rgb [V,H,W,3] float32, depth [V,H,W] metres, labels [V,H,W] int64, K [3,3]."""
     from gs4.data.frame import scale_intrinsics
@@ -346,8 +359,10 @@ def draw_batch(scenes: list[Scene], cfg: PredictorDataConfig, batch_size: int, w
     )
 
 
-def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossWeights, backend: str) -> dict[str, torch.Tensor]:
-    """Loss of one batch over every stage (means over samples and stages)."""
+def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossWeights, backend: str,
+               class_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """Loss of one batch over every stage (means over samples and stages); class_weights [C]
+    or None weigh the segmentation CE (:func:`gs4.train.losses.class_balance_weights`)."""
     net = model.module if hasattr(model, "module") else model
     preds = model(batch.rgb, batch.depth, batch.K, batch.T_world_camera, stages)
     terms: dict[str, torch.Tensor] = {}
@@ -358,7 +373,7 @@ def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossW
         ph, pw = (-H) % 32, (-W) % 32
         labels = torch.nn.functional.pad(batch.labels, (0, pw, 0, ph), value=255)
         target = token_label_distribution(labels, stride, net.num_classes).reshape(B, -1, net.num_classes)
-        seg = token_seg_loss(pred.sem_logits, target, pred.valid)
+        seg = token_seg_loss(pred.sem_logits, target, pred.valid, class_weights)
         parts = []
         for b in range(B):
             m = pred.valid[b]
@@ -376,11 +391,12 @@ def batch_loss(model: nn.Module, batch: Batch, stages: list[int], weights: LossW
     return terms
 
 
-def semantic_branch_loss(branch: nn.Module, batch: Batch, stages: list[int], scale: float, weights: LossWeights) -> dict[str, torch.Tensor]:
+def semantic_branch_loss(branch: nn.Module, batch: Batch, stages: list[int], scale: float, weights: LossWeights,
+                         class_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Segmentation loss of a semantic branch (``train_part: semantic_branch``): the soft CE of
     its logits on the full-size Gaussian-cell grid (what inference resamples them to) against
-    each cell's label fractions, over the cells with valid depth (the ones that get a
-    Gaussian); mean over stages."""
+    each cell's label fractions (class-weighted by class_weights [C] when given), over the
+    cells with valid depth (the ones that get a Gaussian); mean over stages."""
     net = branch.module if hasattr(branch, "module") else branch
     sem = branch(batch.rgb, batch.depth, batch.K, stages, scale)
     B, H, W = batch.labels.shape
@@ -393,7 +409,7 @@ def semantic_branch_loss(branch: nn.Module, batch: Batch, stages: list[int], sca
         stride = stage_stride(s) // net.config.subdivide
         target = token_label_distribution(labels, stride, C).reshape(B, -1, C)
         valid = torch.nn.functional.max_pool2d((depth > 0).float(), stride)[:, 0].reshape(B, -1) > 0
-        seg = seg + token_seg_loss(sem[s].reshape(B, -1, C), target, valid) / len(stages)
+        seg = seg + token_seg_loss(sem[s].reshape(B, -1, C), target, valid, class_weights) / len(stages)
     return {"token_seg": seg, "total": weights.token_seg * seg}
 
 
@@ -571,6 +587,16 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             set_rng_state(state["rng"][info.rank]["torch_etc"])
             rng.bit_generator.state = state["rng"][info.rank]["numpy_gen"]
         log.truncate_after(step)
+    class_weights = None
+    if cfg.loss.class_balance > 0.0:
+        # from the scenes loaded at the start (kept in the checkpoint, so a resumed run reuses them)
+        if resume and last.is_file() and "class_weights" in state:
+            class_weights = state["class_weights"]
+        else:
+            class_weights = class_balance_weights(scene_class_counts(scenes, cfg.model.num_classes), cfg.loss.class_balance)
+            if info.is_main:
+                log.write({"step": step, "split": "class_weights", "weights": [round(float(w), 4) for w in class_weights]})
+        class_weights = class_weights.to(info.device)
     ddp_model: nn.Module = trained
     if info.distributed:
         ddp_model = nn.parallel.DistributedDataParallel(trained, device_ids=[info.device.index] if info.device.type == "cuda" else None)
@@ -583,7 +609,7 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             rng_all = gathered
         if info.is_main:
             save_checkpoint(path, {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "rng": rng_all,
-                                   "config": to_dict(cfg)})
+                                   "config": to_dict(cfg), **({"class_weights": class_weights.cpu()} if class_weights is not None else {})})
 
     t_start = time.monotonic()
     t_ckpt = time.monotonic()
@@ -601,9 +627,10 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
         batch = draw_batch(scenes, cfg.data, cfg.batch_size, phase.width, phase.height, rng)
         t_data = time.perf_counter() - t0
         if branch_only:
-            terms = semantic_branch_loss(ddp_model, batch, stages, phase.semantic_scale or cfg.model.semantic_scale, cfg.loss)
+            terms = semantic_branch_loss(ddp_model, batch, stages, phase.semantic_scale or cfg.model.semantic_scale, cfg.loss,
+                                         class_weights)
         else:
-            terms = batch_loss(ddp_model, batch, stages, cfg.loss, cfg.render_backend)
+            terms = batch_loss(ddp_model, batch, stages, cfg.loss, cfg.render_backend, class_weights)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         gnorm = float(nn.utils.clip_grad_norm_(trained.parameters(), cfg.grad_clip))

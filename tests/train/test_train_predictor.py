@@ -14,8 +14,8 @@ import yaml
 from gs4.config import to_dict
 from gs4.errors import ConfigError
 from gs4.models import load_predictor
-from gs4.train.losses import covisibility_mask, token_label_distribution
-from gs4.train.predictor import TrainPredictorConfig, load_train_config, scene_path, train, train_seeds
+from gs4.train.losses import class_balance_weights, covisibility_mask, token_label_distribution, token_seg_loss
+from gs4.train.predictor import Scene, TrainPredictorConfig, load_train_config, scene_class_counts, scene_path, train, train_seeds
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -32,6 +32,42 @@ def test_token_label_distribution_matches_counting():
                 patch = patch[patch != 255]
                 want = np.bincount(patch, minlength=5) / max(1, patch.size) if patch.size else np.zeros(5)
                 np.testing.assert_allclose(got[b, i, j], want, atol=1e-6)
+
+
+def test_class_balanced_segmentation_ce_against_a_loop():
+    """class_balance_weights: freq ** -power, clipped about the median, mean 1 over the pixels;
+    token_seg_loss with them is the per-cell sum of w_c t_c (-log p_c), averaged over kept cells."""
+    counts = torch.tensor([1000, 100, 10, 0, 1])
+    w = class_balance_weights(counts, 0.5, max_ratio=4.0)
+    freq = counts.double() / counts.sum()
+    raw = np.array([f ** -0.5 if c > 0 else np.nan for c, f in zip(counts.tolist(), freq.tolist())])
+    med = np.median(raw[counts.numpy() > 0])  # 4 seen classes: mean of the middle two
+    want = np.clip(raw, med / 4, med * 4)
+    want[3] = np.nanmax(want)
+    want = want / np.nansum(np.where(counts.numpy() > 0, want * freq.numpy(), 0.0))
+    np.testing.assert_allclose(w.numpy(), want, rtol=1e-5)
+    assert float((w.double() * freq).sum()) == pytest.approx(1.0) and w[0] < w[1] < w[2]
+    assert torch.equal(class_balance_weights(counts, 0.0), torch.ones(5))
+    rng = np.random.default_rng(1)
+    logits = torch.from_numpy(rng.normal(size=(2, 6, 5))).float()
+    target = torch.from_numpy(rng.dirichlet(np.ones(5), (2, 6))).float()
+    target[0, 1] = 0.0  # unlabelled cell
+    valid = torch.ones(2, 6, dtype=torch.bool)
+    valid[1, 4] = False
+    ref, n = 0.0, 0
+    for b in range(2):
+        for t in range(6):
+            if valid[b, t] and float(target[b, t].sum()) > 0.5:
+                logp = torch.log_softmax(logits[b, t].double(), -1)
+                ref += float(-(w.double() * target[b, t].double() * logp).sum())
+                n += 1
+    assert float(token_seg_loss(logits, target, valid, w)) == pytest.approx(ref / n, rel=1e-5)
+    assert float(token_seg_loss(logits, target, valid, torch.ones(5))) == pytest.approx(float(token_seg_loss(logits, target, valid)))
+    # the counts: labelled pixels with depth, per class
+    lab = np.array([[[0, 1, 1, 255], [2, 2, 2, 7]]], np.uint8)
+    dep = np.array([[[1, 1, 0, 1], [1, 1, 1, 1]]], np.uint16)
+    sc = Scene(1, np.zeros((1, 2, 4, 3), np.uint8), dep, lab, np.eye(3), np.eye(4)[None])
+    assert scene_class_counts([sc, sc], 3).tolist() == [2, 2, 6]
 
 
 def test_covisibility_mask_wall_and_shift():
@@ -199,6 +235,7 @@ def test_semantic_branch_training_moves_only_the_branch(tmp_path):
     d = to_dict(cfg)
     d["model"]["semantic_branch"] = True
     d["data"]["views"] = 1
+    d["loss"]["class_balance"] = 0.5
     d.update(train_part="semantic_branch", init_checkpoint=str(start), lr=0.01, val_every=100,
              curriculum=[{"steps": 2, "width": 64, "height": 48}, {"steps": 1, "width": 64, "height": 48, "semantic_scale": 1.0}])
     out = train(from_dict(TrainPredictorConfig, d))
@@ -211,6 +248,16 @@ def test_semantic_branch_training_moves_only_the_branch(tmp_path):
     assert any(k.startswith("sem_branch.sem_head.") for k in moved) and any(k.startswith("sem_branch.backbone.") for k in moved)
     recs = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if '"train"' in line]
     assert [r["semantic_scale"] for r in recs] == [0.5, 0.5, 1.0] and all(np.isfinite(r["token_seg"]) for r in recs)
+    # class balance: the weights come from the training scenes, are logged and kept for a resume
+    cw = torch.load(out / "last.pt", weights_only=False)["class_weights"]
+    from gs4.train.predictor import load_scene
+
+    scenes = [load_scene(scene_path(s, cfg.data), s) for s in (1, 2)]
+    torch.testing.assert_close(cw, class_balance_weights(scene_class_counts(scenes, cfg.model.num_classes), 0.5))
+    logged = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if '"class_weights"' in line]
+    assert len(logged) == 1 and logged[0]["weights"] == pytest.approx(cw.tolist(), abs=1e-4)
+    with pytest.raises(ConfigError, match="loss.class_balance"):
+        replace(cfg, loss=replace(cfg.loss, class_balance=1.5))
     assert load_predictor(out / "predictor.pt").config.semantic_branch
     with pytest.raises(ConfigError, match="train_part"):
         replace(cfg, train_part="heads")
