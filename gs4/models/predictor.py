@@ -172,7 +172,11 @@ class _SemanticPath(nn.Module):
         w = max(1, round(W * scale))
         h = max(1, round(H * scale))
         if (w, h) != (W, H):
-            rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
+            f = W // w
+            if f > 1 and (w * f, h * f) == (W, H):
+                rgb_s = F.avg_pool2d(rgb, f)  # the same as "area" for a whole factor, at a fraction of its cost
+            else:
+                rgb_s = F.interpolate(rgb, size=(h, w), mode="area")
             depth_s = F.interpolate(depth, size=(h, w), mode="nearest")  # no mixing across depth edges
             K_s = scale_intrinsics(K, (W, H), (w, h))
         else:

@@ -178,6 +178,10 @@ def test_semantic_pass_at_half_size(model):
     H, W = fb.grid
     expect = torch.nn.functional.pad(up.permute(2, 0, 1), (0, W - 8, 0, H - 6)).permute(1, 2, 0).reshape(H * W, -1)[fb.valid[0]]
     torch.testing.assert_close(mixed.sem_logits, expect)
+    # the pass shrinks by a whole factor with avg_pool2d: the same as "area" interpolation
+    rgb = _tensors(f)[0]
+    torch.testing.assert_close(torch.nn.functional.avg_pool2d(rgb, 2), torch.nn.functional.interpolate(rgb, size=(48, 64), mode="area"),
+                               rtol=0, atol=1e-7)
     for bad in (0.0, 1.5):
         with pytest.raises(ConfigError, match="semantic_scale"):
             Predictor(replace(PredictorConfig(), semantic_scale=bad))
