@@ -697,7 +697,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``gs4 train predictor``."""
     parser.add_argument("--config", default="train_predictor.yaml", help="training config (YAML; default static_configs/train_predictor.yaml)")
     parser.add_argument("--out", default=None, help="run folder (overrides out_dir)")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. batch_size=2 data.num_scenes=8")
+    parser.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="config overrides, e.g. --set batch_size=2 data.num_scenes=8 (repeatable)")
     parser.add_argument("--no-resume", action="store_true", help="start afresh even when the run folder has last.pt")
     parser.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this many minutes")
     parser.add_argument("--prepare-only", action="store_true", help="only render the training / validation scenes into the cache")

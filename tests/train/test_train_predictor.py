@@ -265,3 +265,18 @@ def test_semantic_branch_training_moves_only_the_branch(tmp_path):
         replace(cfg, train_part="semantic_branch", init_checkpoint=str(start))
     with pytest.raises(ConfigError, match=r"curriculum\[0\].semantic_scale"):
         replace(cfg, curriculum=[replace(cfg.curriculum[0], semantic_scale=0.5)])
+
+
+def test_cli_set_is_repeatable():
+    """``--set`` takes several overrides and may be given more than once; none is dropped."""
+    import argparse
+
+    from gs4.train.predictor import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--set", "lr=0.1", "seed=3", "--set", "batch_size=2"])
+    assert args.set == ["lr=0.1", "seed=3", "batch_size=2"]
+    cfg = load_train_config(REPO / "static_configs" / "train_predictor.yaml", args.set)
+    assert (cfg.lr, cfg.seed, cfg.batch_size) == (0.1, 3, 2)
+    assert parser.parse_args([]).set == []
