@@ -119,9 +119,10 @@ def class_balance_weights(counts: torch.Tensor, power: float, max_ratio: float =
     """Class weights of the segmentation CE from the training pixel counts.
 
     counts [C] (pixels per class). A seen class gets freq ** -power, clipped to within
-    ``max_ratio`` of the median seen class's weight either way; a class never seen gets the
-    largest weight (it has no pixels to weigh, but a test never sees a 0 there). The weights
-    are scaled so their mean over the training pixels is 1. power 0 gives all ones. Returns [C].
+    ``max_ratio`` of the median seen class's weight either way; a class with no pixels gets
+    the largest weight (it only matters for cells of that class that the counts missed). The
+    weights are scaled so their mean over the counted pixels is 1; power 0 gives all ones.
+    Returns [C] float32.
     """
     assert counts.ndim == 1 and power >= 0.0, (counts.shape, power)
     counts = counts.double()

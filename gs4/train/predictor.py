@@ -62,10 +62,10 @@ from gs4.train.common import (
 from gs4.train.losses import (
     LossWeights,
     ViewTargets,
+    class_balance_weights,
     covisibility_mask,
     render_views,
     rendering_losses,
-    class_balance_weights,
     token_label_distribution,
     token_seg_loss,
 )
