@@ -1,7 +1,8 @@
 # Class-balanced fine-tuning of the predictor's semantic branch
 # (gs4 train predictor --config static_configs/train_semantic_balanced.yaml).
-# Starts from the shipped predictor (dense model + the branch trained by
-# static_configs/train_semantic.yaml) and trains only the branch again, with the segmentation
+# Starts from the output of static_configs/train_semantic.yaml (dense model + the semantic
+# branch; session 9 shipped that file as checkpoints/predictor.pt, and this run started from
+# it) and trains only the branch again, with the segmentation
 # CE weighted per class by its training-pixel frequency ** -0.5 (loss.class_balance), so the
 # rare furniture classes weigh more. Synthetic training scenes only (never the held-out seeds
 # >= 1_000_000, never icl_livingroom1_micro).
@@ -26,18 +27,19 @@ model:                     # the dense model's architecture and decoding setting
   semantic_scale: 0.5
   semantic_branch: true
 train_part: semantic_branch
-init_checkpoint: checkpoints/predictor.pt   # the branch continues from its trained weights
+init_checkpoint: runs/train_semantic/predictor.pt   # the branch continues from its trained weights
 data:
   cache_dir: .cache/predictor_scenes
   first_seed: 1
-  num_scenes: 400         # seeds 1-400: the 200 of train_semantic.yaml and 200 more (rendered by a second process while it trains; see min_scenes)
+  num_scenes: 400         # seeds 1-400: the 200 of train_semantic.yaml and 200 more
   val_first_seed: 900000
   val_scenes: 6
   frames_per_scene: 40
   width: 320
   height: 240
   spec_extra: noise=1
-  min_scenes: 200         # start with the 200 cached scenes; the rest join as they are rendered (rescan_every)
+  min_scenes: 0           # the shipped run used 200: it started with the 200 cached scenes while a
+                          # second process rendered the rest (as --prepare-only does), which joined as they came (rescan_every)
   rescan_every: 50
   augment: true           # mirror + colour jitter
   views: 1                # nothing is rendered: only the input frame and its labels are used
