@@ -578,6 +578,7 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
     log = MetricsLog(out / "log.jsonl", enabled=info.is_main)
     last = out / "last.pt"
     rng = np.random.default_rng(cfg.seed + 7919 * info.rank)
+    state: dict = {}  # last.pt's contents when resuming
     if resume and last.is_file():
         state = load_checkpoint(last)
         model.load_state_dict(state["model"])
@@ -590,7 +591,7 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
     class_weights = None
     if cfg.loss.class_balance > 0.0:
         # from the scenes loaded at the start (kept in the checkpoint, so a resumed run reuses them)
-        if resume and last.is_file() and "class_weights" in state:
+        if "class_weights" in state:
             class_weights = state["class_weights"]
         else:
             class_weights = class_balance_weights(scene_class_counts(scenes, cfg.model.num_classes), cfg.loss.class_balance)
@@ -608,8 +609,10 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             torch.distributed.all_gather_object(gathered, rng_all[0])
             rng_all = gathered
         if info.is_main:
-            save_checkpoint(path, {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "rng": rng_all,
-                                   "config": to_dict(cfg), **({"class_weights": class_weights.cpu()} if class_weights is not None else {})})
+            ckpt = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "rng": rng_all, "config": to_dict(cfg)}
+            if class_weights is not None:
+                ckpt["class_weights"] = class_weights.cpu()
+            save_checkpoint(path, ckpt)
 
     t_start = time.monotonic()
     t_ckpt = time.monotonic()
@@ -626,9 +629,9 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
         t0 = time.perf_counter()
         batch = draw_batch(scenes, cfg.data, cfg.batch_size, phase.width, phase.height, rng)
         t_data = time.perf_counter() - t0
+        sem_scale = phase.semantic_scale or cfg.model.semantic_scale  # the branch's input scale this phase
         if branch_only:
-            terms = semantic_branch_loss(ddp_model, batch, stages, phase.semantic_scale or cfg.model.semantic_scale, cfg.loss,
-                                         class_weights)
+            terms = semantic_branch_loss(ddp_model, batch, stages, sem_scale, cfg.loss, class_weights)
         else:
             terms = batch_loss(ddp_model, batch, stages, cfg.loss, cfg.render_backend, class_weights)
         opt.zero_grad(set_to_none=True)
@@ -644,7 +647,7 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             rec.update({"step": step, "split": "train", "lr": lr, "grad_norm": gnorm, "res": f"{phase.width}x{phase.height}",
                         "sec_per_step": dt, "sec_data": t_data, "scenes": len(scenes), "wall_min": (time.monotonic() - t_start) / 60})
             if branch_only:
-                rec["semantic_scale"] = phase.semantic_scale or cfg.model.semantic_scale
+                rec["semantic_scale"] = sem_scale
             log.write(rec)
             bar.set_postfix(loss=f"{rec['total']:.4f}", **({"seg": f"{rec['token_seg']:.4f}"} if branch_only else
                                                         {"mse": f"{rec['rgb_mse']:.4f}", "d": f"{rec['depth_l1']:.3f}"}))
