@@ -96,6 +96,13 @@ class PredictorConfig:
     #: path and is trained for semantics only (``static_configs/train_semantic.yaml``), so
     #: geometry, colour and features stay exactly the main model's.
     semantic_branch: bool = False
+    #: Inference only (eval mode): added to the class logits, one value per class (empty:
+    #: nothing added). A class-balanced training (``loss.class_balance``) sets it to
+    #: -log(w_c) of its class weights w: the weighted cross-entropy's optimum is the class
+    #: posterior times w_c, so this puts the training pixels' class prior back (logit
+    #: adjustment). Shipped checkpoint, held-out synthetic, stage 2, 320x240 (10 scenes):
+    #: mIoU 55.9 -> 56.8, pixel accuracy 87.7 -> 88.8 % (docs/training/semantic.md).
+    class_logit_bias: list[float] = field(default_factory=list)
 
     @property
     def num_classes(self) -> int:
@@ -225,6 +232,7 @@ class Predictor(_SemanticPath):
             raise ConfigError(f"predictor.semantic_scale = {config.semantic_scale}: expected a factor in (0, 1] (1 = one pass)")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
+        check_class_logit_bias(config.class_logit_bias, config.num_classes)
         self.config = config
         self._build_semantic_path(config)
         Fd = config.feature_dim
@@ -293,6 +301,8 @@ class Predictor(_SemanticPath):
         geo = _to_cells(self.geo_head(x), g)  # [B, h, w, 14]
         if sem is None:
             sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
+        if cfg.class_logit_bias and not self.training:
+            sem = sem + torch.tensor(cfg.class_logit_bias, device=sem.device, dtype=sem.dtype)
         assert sem.shape[1:3] == (h, w), (sem.shape, h, w)  # else the semantic pass's, on this grid
         x = x.repeat_interleave(g, dim=1).repeat_interleave(g, dim=2) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
@@ -417,6 +427,14 @@ def _rotate_quats(T_world_camera: torch.Tensor, q_cam: torch.Tensor) -> torch.Te
 
 
 # -- checkpoints ---------------------------------------------------------------------
+def check_class_logit_bias(bias: list[float], num_classes: int) -> None:
+    """ConfigError unless ``bias`` is empty or holds ``num_classes`` finite values."""
+    if bias and (len(bias) != num_classes or not all(math.isfinite(float(b)) for b in bias)):
+        raise ConfigError(
+            f"predictor.class_logit_bias: expected empty or {num_classes} finite values (one per class), got {len(bias)}: {list(bias)[:4]}..."
+        )
+
+
 def predictor_state(model: Predictor, step: int = 0, half: bool = False) -> dict:
     """The checkpoint dict of a model: model state, config, class names, version, step."""
     if model.fused:

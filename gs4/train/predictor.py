@@ -598,6 +598,8 @@ def train(cfg: TrainPredictorConfig, resume: bool = True, max_minutes: float | N
             if info.is_main:
                 log.write({"step": step, "split": "class_weights", "weights": [round(float(w), 4) for w in class_weights]})
         class_weights = class_weights.to(info.device)
+        # logit adjustment at inference (validation rows and the exported model included)
+        model.config.class_logit_bias = [round(float(b), 6) for b in -torch.log(class_weights.cpu())]
     ddp_model: nn.Module = trained
     if info.distributed:
         ddp_model = nn.parallel.DistributedDataParallel(trained, device_ids=[info.device.index] if info.device.type == "cuda" else None)

@@ -187,6 +187,28 @@ def test_semantic_pass_at_half_size(model):
             Predictor(replace(PredictorConfig(), semantic_scale=bad))
 
 
+def test_class_logit_bias_is_added_at_inference_only(model):
+    """class_logit_bias [C] shifts every Gaussian's class logits in eval mode, changes nothing
+    else and nothing in training; a bias of the wrong length is a ConfigError naming it."""
+    f = _frame(w=96, h=64)
+    bias = torch.linspace(-1.0, 1.0, model.num_classes)
+    tm = copy.deepcopy(model)
+    tm.config = replace(tm.config, class_logit_bias=bias.tolist())
+    plain, shifted = model.predict(f, stage=2), tm.predict(f, stage=2)
+    torch.testing.assert_close(shifted.sem_logits, plain.sem_logits + bias)
+    for name in ("means", "scales", "opacities", "colors", "features"):
+        torch.testing.assert_close(getattr(shifted, name), getattr(plain, name), rtol=0, atol=0)
+    tm.config = replace(tm.config, semantic_scale=1.0)
+    ref = copy.deepcopy(tm)
+    ref.config = replace(ref.config, class_logit_bias=[])
+    x = _tensors(f)
+    torch.testing.assert_close(tm.train().forward_tensors(*x, stage=2).sem_logits, ref.train().forward_tensors(*x, stage=2).sem_logits,
+                               rtol=0, atol=0)
+    for bad in ([0.0] * (model.num_classes - 1), [float("nan")] * model.num_classes):
+        with pytest.raises(ConfigError, match="class_logit_bias"):
+            Predictor(replace(PredictorConfig(), class_logit_bias=bad))
+
+
 def test_semantic_branch_starts_as_the_semantic_pass_and_leaves_geometry_alone(tmp_path, model):
     """A semantic branch grown from a checkpoint gives that model's semantic-pass logits; its own
     weights then move the class logits only, in train mode too; the branch round-trips."""

@@ -258,7 +258,10 @@ def test_semantic_branch_training_moves_only_the_branch(tmp_path):
     assert len(logged) == 1 and logged[0]["weights"] == pytest.approx(cw.tolist(), abs=1e-4)
     with pytest.raises(ConfigError, match="loss.class_balance"):
         replace(cfg, loss=replace(cfg.loss, class_balance=1.5))
-    assert load_predictor(out / "predictor.pt").config.semantic_branch
+    exported = load_predictor(out / "predictor.pt")
+    assert exported.config.semantic_branch
+    # logit adjustment: the exported model adds -log(w_c) to its class logits at inference
+    assert exported.config.class_logit_bias == pytest.approx((-torch.log(cw)).tolist(), abs=1e-5)
     with pytest.raises(ConfigError, match="train_part"):
         replace(cfg, train_part="heads")
     with pytest.raises(ConfigError, match="no branch"):
