@@ -1,7 +1,7 @@
 """Gaussian Prediction Model vs the non-learned baseline: rendering quality, mIoU, Gaussian count, time.
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/predictor.py [--checkpoint checkpoints/predictor.pt]
-        [--scenes 4] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--json out.json]
+        [--scenes 4] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--json out.json] [--per-class]
 
 Data: held-out synthetic scenes (seeds 1_000_000 + i, never trained on; generated at the
 largest size and resized), zero-shot ICL living room (``icl_livingroom1_micro``, reference
@@ -13,7 +13,9 @@ the classes in the ground truth or the prediction, "mIoUgt" over the ground-trut
 only, and pixel accuracy "pxacc"), Gaussians
 per frame, and the time of one ``predict`` call on 2 threads. For a model with several
 Gaussians per token (``subdivide`` g > 1) a second baseline, "baseline/g" (one Gaussian per
-cell of stride S / g: as many Gaussians as the model), is evaluated too.
+cell of stride S / g: as many Gaussians as the model), is evaluated too. ``--per-class`` adds,
+for the learned model on the synthetic scenes, every class's ground-truth and predicted pixel
+counts and IoU (a class predicted but absent shows 0 ground-truth pixels and IoU 0).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 import torch
 
 from gs4.data import open_sequence, resize_frame
+from gs4.metrics import class_iou
 from gs4.data.single import shared_single_frames
 from gs4.models import BaselinePredictor, load_predictor
 from gs4.train.predictor import PredictorDataConfig, build_scene, evaluate_frames, load_scene, scene_frame_pairs
@@ -68,6 +71,14 @@ def time_predict(model, frame, stage: int, reps: int = 10) -> float:
     return float(np.median(ts)) * 1000.0
 
 
+def print_per_class(conf: torch.Tensor, names: list[str]) -> None:
+    """Per-class ground-truth / predicted pixels and IoU of a pooled confusion matrix [C, C]."""
+    iou = class_iou(conf)
+    for c, name in enumerate(names):
+        if float(conf[c].sum()) or float(conf[:, c].sum()):
+            print(f"    {name:16s} gt {int(conf[c].sum()):9d}  predicted {int(conf[:, c].sum()):9d}  IoU {float(iou[c]) * 100:5.1f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=None)
@@ -80,6 +91,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cache", default=".cache/predictor_scenes")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--per-class", action="store_true", help="per-class pixel counts and IoU of the learned model (synthetic)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     torch.set_num_threads(args.threads)
@@ -105,7 +117,8 @@ def main() -> int:
             pairs = by_size[size]
             for stage in args.stages:
                 for tag, pred in contenders:
-                    ev = evaluate_frames(pred, pairs, stage, args.offset)
+                    conf: list = []
+                    ev = evaluate_frames(pred, pairs, stage, args.offset, confusion_out=conf)
                     ms = time_predict(pred, pairs[0][0], stage, reps=5) if name.startswith("synthetic") else float("nan")
                     row = {"data": name, "size": f"{size[0]}x{size[1]}", "stage": stage, "model": tag, "ms": ms, **ev}
                     results.append(row)
@@ -114,6 +127,8 @@ def main() -> int:
                           f"{f('psnr_novel'):8.2f} {f('depth_l1_novel_cm'):7.2f} {f('miou_in') if tag == 'learned' else float('nan'):6.1f} "
                           f"{f('miou_gt_in') if tag == 'learned' else float('nan'):6.1f} {f('pixel_acc_in') if tag == 'learned' else float('nan'):6.1f} "
                           f"{f('gaussians'):6.0f} {ms:6.1f}", flush=True)
+                    if args.per_class and tag == "learned" and conf:
+                        print_per_class(conf[0], model.config.class_names)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

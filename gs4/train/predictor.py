@@ -415,7 +415,8 @@ def semantic_branch_loss(branch: nn.Module, batch: Batch, stages: list[int], sca
 
 # -- evaluation ---------------------------------------------------------------------------
 @torch.no_grad()
-def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: str = "auto") -> dict[str, float]:
+def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: str = "auto",
+                    confusion_out: list | None = None) -> dict[str, float]:
     """Rendering metrics of single-frame predictions.
 
     ``predictor``: a :class:`Predictor` or :class:`BaselinePredictor` (anything with
@@ -425,6 +426,7 @@ def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: s
     frame), and where labels exist, from the rendered semantics at the input view pooled over
     all frames: miou_in (classes in the ground truth or the prediction; a class only
     predicted counts 0), miou_gt_in (classes in the ground truth only) and pixel_acc_in.
+    ``confusion_out``, when a list, receives that pooled confusion matrix [C, C] (rows = ground truth).
     """
     sums: dict[str, list[float]] = {}
     conf = None
@@ -458,6 +460,8 @@ def evaluate_frames(predictor, frames: list, stage: int, offset: int, backend: s
         sums.setdefault("gaussians", []).append(float(len(g)))
     res = {k: float(np.nanmean(v)) for k, v in sums.items()}
     if conf is not None:
+        if confusion_out is not None:
+            confusion_out.append(conf)
         res["miou_in"] = float(miou(conf)) * 100.0
         gt_classes = conf.sum(dim=1) > 0
         res["miou_gt_in"] = float(class_iou(conf)[gt_classes].mean()) * 100.0 if bool(gt_classes.any()) else float("nan")

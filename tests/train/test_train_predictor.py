@@ -213,10 +213,15 @@ def test_evaluate_frames_semantic_scores():
     labels[:4] = 255  # unlabelled rows are ignored
     K = np.array([[60.0, 0, (W - 1) / 2], [0, 60.0, (H - 1) / 2], [0, 0, 1]])
     f = Frame(np.full((H, W, 3), 0.5, np.float32), np.full((H, W), 2.0, np.float32), K, np.eye(4), labels, index=0)
-    ev = evaluate_frames(BaselinePredictor(20, 0), [(f, None)], 2, 0)  # zero class logits: argmax is class 0
+    conf: list = []
+    ev = evaluate_frames(BaselinePredictor(20, 0), [(f, None)], 2, 0, confusion_out=conf)  # zero class logits: argmax is class 0
     assert ev["pixel_acc_in"] == pytest.approx(50.0)
     assert ev["miou_gt_in"] == pytest.approx(25.0)  # wall IoU 0.5, floor 0
     assert ev["miou_in"] == pytest.approx(25.0)
+    # the pooled confusion matrix: all labelled pixels predicted wall, half of them floor in the ground truth
+    n = (H - 4) * W // 2
+    assert len(conf) == 1 and conf[0].shape == (20, 20)
+    assert int(conf[0][0, 0]) == n and int(conf[0][1, 0]) == n and int(conf[0].sum()) == 2 * n
 
 
 def test_semantic_branch_training_moves_only_the_branch(tmp_path):
