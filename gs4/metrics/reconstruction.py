@@ -4,6 +4,12 @@ The mesh is :class:`gs4.data.SceneGeometry` (vertices, triangles, per-face class
 is turned into points by sampling its surface uniformly by area with a fixed seed, so the
 same scene always gives the same figures. Distances are Euclidean, in metres, found with
 ``scipy.spatial.cKDTree``.
+
+A sequence usually sees only part of its scene. With ``views`` (the frames' intrinsics,
+ground-truth poses and depth) the ground-truth samples are culled to the surface those
+frames observed (:func:`observed_samples`), as SLAM evaluations cull the ground-truth mesh
+to the camera frusta (NICE-SLAM, Co-SLAM): completion, completion ratio, F-score and 3D
+mIoU then measure what the sequence could have mapped, not the rooms it never saw.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from gs4.data.frame import SceneGeometry
 from gs4.metrics._checks import MetricInputError
 from gs4.metrics.semantic import confusion_matrix, miou
 
-__all__ = ["sample_mesh_points", "reconstruction_metrics", "miou_3d", "vote_labels"]
+__all__ = ["sample_mesh_points", "observed_samples", "reconstruction_metrics", "miou_3d", "vote_labels"]
 
 DEFAULT_SAMPLES = 200_000
 
@@ -70,6 +76,45 @@ def sample_mesh_points(geometry: SceneGeometry, num_samples: int = DEFAULT_SAMPL
     return pts, face.astype(np.int64)
 
 
+def observed_samples(points, views, *, depth_tolerance: float = 0.05, relative_tolerance: float = 0.03,
+                     near: float = 0.01) -> np.ndarray:
+    """Which surface points some view observed. Returns [S] bool.
+
+    points: [S, 3] world metres (samples of the ground-truth surface); views: a sequence of
+    (K [3, 3] OpenCV intrinsics, T_world_camera [4, 4], depth [H, W] metres, 0 = missing).
+    A point is observed by a view when it lies in front of the camera (z > ``near``) and
+    projects into the image onto a pixel with valid depth within ``depth_tolerance`` +
+    ``relative_tolerance`` * depth of its own camera depth: the sensor saw that surface
+    there, so points outside the frustum, behind other surfaces or on depth holes are not
+    observed.
+    """
+    p = _points(points, "observed_samples: points")
+    seen = np.zeros(p.shape[0], dtype=bool)
+    for n, view in enumerate(views):
+        K, T, depth = (np.asarray(a, dtype=np.float64) for a in view)
+        if K.shape != (3, 3) or T.shape != (4, 4) or depth.ndim != 2:
+            raise MetricInputError(
+                f"observed_samples: view {n} must be (K [3, 3], T_world_camera [4, 4], depth [H, W]); "
+                f"got {list(K.shape)}, {list(T.shape)}, {list(depth.shape)}"
+            )
+        if not (np.isfinite(K).all() and np.isfinite(T).all()):
+            raise MetricInputError(f"observed_samples: view {n} has non-finite intrinsics or pose")
+        R, t = T[:3, :3], T[:3, 3]
+        cam = (p - t) @ R  # [S, 3] camera frame (R^T (x - t))
+        z = cam[:, 2]
+        front = z > near
+        zs = np.where(front, z, 1.0)
+        u = np.floor(K[0, 0] * cam[:, 0] / zs + K[0, 2] + 0.5).astype(np.int64)
+        v = np.floor(K[1, 1] * cam[:, 1] / zs + K[1, 2] + 0.5).astype(np.int64)
+        h, w = depth.shape
+        inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.zeros(p.shape[0])
+        d[inside] = depth[v[inside], u[inside]]
+        d = np.where(np.isfinite(d), d, 0.0)
+        seen |= inside & (d > 0) & (np.abs(z - d) <= depth_tolerance + relative_tolerance * d)
+    return seen
+
+
 def reconstruction_metrics(
     points,
     geometry: SceneGeometry,
@@ -77,6 +122,7 @@ def reconstruction_metrics(
     *,
     num_samples: int = DEFAULT_SAMPLES,
     seed: int = 0,
+    views=None,
 ) -> dict[str, float]:
     """Accuracy, completion, completion ratio and F-score of reconstructed points.
 
@@ -91,16 +137,26 @@ def reconstruction_metrics(
     - precision: fraction of reconstruction points within ``threshold`` of a GT sample;
     - fscore: 2 * precision * recall / (precision + recall) (0 when both are 0).
 
+    With ``views`` (see :func:`observed_samples`) completion and completion ratio (so the
+    F-score) count only the GT samples those views observed; accuracy and precision still
+    measure against all samples (a point on unobserved ground truth is not an error), and
+    ``observed_fraction`` is the share of samples kept.
     An empty reconstruction gives accuracy NaN, completion +inf and ratios 0.
     """
     p = _points(points, "reconstruction_metrics: points")
     if not threshold > 0:
         raise MetricInputError(f"reconstruction_metrics: threshold must be positive, got {threshold}")
     gt, _ = sample_mesh_points(geometry, num_samples, seed=seed)
-    if p.shape[0] == 0:
-        return {"accuracy": math.nan, "completion": math.inf, "completion_ratio": 0.0, "precision": 0.0, "fscore": 0.0}
+    extra = {}
+    target = gt
+    if views is not None:
+        seen = observed_samples(gt, views)
+        extra["observed_fraction"] = float(seen.mean())
+        target = gt[seen]
+    if p.shape[0] == 0 or target.shape[0] == 0:
+        return {"accuracy": math.nan, "completion": math.inf, "completion_ratio": 0.0, "precision": 0.0, "fscore": 0.0, **extra}
     d_acc, _ = cKDTree(gt).query(p, k=1)  # [P]
-    d_comp, _ = cKDTree(p).query(gt, k=1)  # [S]
+    d_comp, _ = cKDTree(p).query(target, k=1)  # [S] (observed)
     precision = float((d_acc < threshold).mean())
     recall = float((d_comp < threshold).mean())
     fscore = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
@@ -110,6 +166,7 @@ def reconstruction_metrics(
         "completion_ratio": recall,
         "precision": precision,
         "fscore": fscore,
+        **extra,
     }
 
 
@@ -162,6 +219,7 @@ def miou_3d(
     num_classes: int | None = None,
     num_samples: int = DEFAULT_SAMPLES,
     seed: int = 0,
+    views=None,
 ) -> float:
     """3D mean IoU: the reconstruction labelled by 3D neighbourhood voting against the GT mesh.
 
@@ -173,7 +231,8 @@ def miou_3d(
     the face labels in a confusion matrix and take the mean IoU over classes present in
     ground truth or prediction. Samples on unlabelled faces (255) are skipped; samples with
     no reconstruction point within ``radius`` count as misses (false negatives of their
-    class), so an incomplete map is penalised. ``num_classes`` defaults to one more than
+    class), so an incomplete map is penalised. With ``views`` only the samples those views
+    observed count (:func:`observed_samples`). ``num_classes`` defaults to one more than
     the largest class id seen in either labelling.
     """
     p = _points(points, "miou_3d: points")
@@ -182,6 +241,9 @@ def miou_3d(
         raise MetricInputError(f"miou_3d: labels must be [{p.shape[0]}] (one per point), got {list(lab.shape)}")
     gt_pts, face = sample_mesh_points(geometry, num_samples, seed=seed)
     gt_lab = np.asarray(geometry.face_labels, dtype=np.int64)[face]
+    if views is not None:
+        seen = observed_samples(gt_pts, views)
+        gt_pts, gt_lab = gt_pts[seen], gt_lab[seen]
     if num_classes is None:
         seen = np.concatenate([gt_lab[gt_lab != UNLABELLED], lab[lab != UNLABELLED]])
         num_classes = int(seen.max()) + 1 if seen.size else 1

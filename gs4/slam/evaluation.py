@@ -4,7 +4,9 @@ Rendering metrics (PSNR, SSIM, LPIPS where its weights exist, depth L1, 2D mIoU)
 ``every``-th frame, rendered from the map at the estimated pose; ATE RMSE (cm) of the
 estimated trajectory against the sequence's ground-truth / reference poses after rigid
 alignment; with ground-truth geometry, reconstruction accuracy / completion / completion
-ratio / F-score at 7 cm of the Gaussian centres (opacity >= 0.5) and 3D mIoU.
+ratio / F-score at 7 cm of the Gaussian centres (opacity >= 0.5) and 3D mIoU, against the
+ground-truth surface the evaluated frames observed (``reconstruction``, ``miou_3d``; see
+:func:`gs4.metrics.observed_samples`) and against the whole mesh (``*_full_mesh``).
 """
 
 from __future__ import annotations
@@ -15,6 +17,12 @@ import torch
 from gs4.data.base import Sequence
 from gs4.data.frame import Frame
 from gs4.metrics import ate_rmse, confusion_matrix, depth_l1, lpips_or_none, match_trajectories, miou, miou_3d, psnr, reconstruction_metrics, ssim
+
+#: metrics.json's explanation of the two kinds of 3D figures.
+RECONSTRUCTION_NOTE = (
+    "reconstruction and miou_3d: against the ground-truth surface observed by the evaluated frames "
+    "(in their view, on a pixel whose depth agrees within 5 cm + 3 %); *_full_mesh: against the whole mesh"
+)
 
 __all__ = ["evaluate_frame", "evaluate_run", "trajectory_error_cm"]
 
@@ -76,8 +84,11 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
     conf_total = None
     lpips_vals: list[float] = []
     lpips_note = ""
+    views = []  # (K, ground-truth T_world_camera, depth) of the evaluated frames: what the sequence observed
     for i in evaluated:
         frame = sequence[i]
+        if frame.T_world_camera is not None:
+            views.append((frame.K, frame.T_world_camera, frame.depth))
         m, conf, (pred, gt) = _frame_metrics(system, frame, traj[i], semantics)
         value, lpips_note = lpips_or_none(pred, gt)
         if value is not None:
@@ -100,14 +111,17 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
         result["lpips_note"] = lpips_note
     result["ate_rmse_cm"] = trajectory_error_cm(traj, reference) if reference else None
     geometry = sequence.geometry() if reconstruction else None
-    result["miou_3d"] = None
-    result["reconstruction"] = None
+    for key in ("miou_3d", "reconstruction", "miou_3d_full_mesh", "reconstruction_full_mesh"):
+        result[key] = None
     if geometry is not None and len(system.map):
         snap = system.snapshot()
         keep = snap.opacities >= 0.5
         pts = snap.means[keep]
         if len(pts):
-            result["reconstruction"] = reconstruction_metrics(pts, geometry, threshold_m, num_samples=samples)
-            if semantics and system.map.num_classes:
-                result["miou_3d"] = 100.0 * miou_3d(pts, snap.labels[keep], geometry, num_classes=system.map.num_classes, num_samples=samples)
+            # the ground truth the evaluated frames observed (without ground-truth poses: the whole mesh), and the whole mesh
+            for suffix, v in (("", views or None), ("_full_mesh", None)):
+                result["reconstruction" + suffix] = reconstruction_metrics(pts, geometry, threshold_m, num_samples=samples, views=v)
+                if semantics and system.map.num_classes:
+                    result["miou_3d" + suffix] = 100.0 * miou_3d(pts, snap.labels[keep], geometry, num_classes=system.map.num_classes,
+                                                                 num_samples=samples, views=v)
     return result

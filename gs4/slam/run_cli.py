@@ -196,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
     from gs4.config import dump_config
     from gs4.data import open_sequence
     from gs4.slam.config import load_system_config
-    from gs4.slam.evaluation import evaluate_run
+    from gs4.slam.evaluation import RECONSTRUCTION_NOTE, evaluate_run
     from gs4.slam.system import SLAMSystem
 
     cfg = load_system_config(args.config, overrides_from_args(args))
@@ -283,6 +283,9 @@ def run(args: argparse.Namespace) -> int:
         "miou_3d": metrics.get("miou_3d"),
         "ate_rmse_cm": metrics.get("ate_rmse_cm"),
         "reconstruction": metrics.get("reconstruction"),
+        "miou_3d_full_mesh": metrics.get("miou_3d_full_mesh"),
+        "reconstruction_full_mesh": metrics.get("reconstruction_full_mesh"),
+        "reconstruction_note": RECONSTRUCTION_NOTE if metrics.get("reconstruction") is not None else None,
         "num_gaussians": system.num_gaussians,
         "fps": (len(processed) - resumed_frames) / wall if wall > 0 else None,
         "resumed_from": args.resume,

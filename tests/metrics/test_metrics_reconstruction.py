@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gs4.data.frame import SceneGeometry
-from gs4.metrics import MetricInputError, miou_3d, reconstruction_metrics, sample_mesh_points, vote_labels
+from gs4.metrics import MetricInputError, miou_3d, observed_samples, reconstruction_metrics, sample_mesh_points, vote_labels
 
 SAMPLES = 20_000
 
@@ -88,3 +88,58 @@ def test_bad_points_are_rejected():
         reconstruction_metrics(np.full((4, 3), np.nan), _square())
     empty = reconstruction_metrics(np.zeros((0, 3)), _square(), num_samples=100)
     assert empty["fscore"] == 0.0 and empty["completion_ratio"] == 0.0
+
+
+def _top_view(depth_value=1.0, size=64):
+    """A camera 1 m above (0.25, 0.5) on the unit square, looking straight down (-z), 100 px focal:
+    it sees x in [-0.07, 0.57] and y in [0.18, 0.82]; depth [size, size] filled with depth_value."""
+    K = np.array([[100.0, 0, (size - 1) / 2], [0, 100.0, (size - 1) / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # camera x = world x, y = -world y, forward = -world z
+    T[:3, 3] = [0.25, 0.5, 1.0]
+    return K, T, np.full((size, size), depth_value)
+
+
+def test_observed_samples_frustum_occlusion_and_holes():
+    pts, _ = sample_mesh_points(_square(), SAMPLES, seed=1)
+    K, T, depth = _top_view()
+    seen = observed_samples(pts, [(K, T, depth)])
+    in_view = (pts[:, 0] < 0.25 + 0.32 - 0.01) & (np.abs(pts[:, 1] - 0.5) < 0.32 - 0.01)
+    out_view = (pts[:, 0] > 0.25 + 0.32 + 0.01) | (np.abs(pts[:, 1] - 0.5) > 0.32 + 0.01)
+    assert seen[in_view].all() and not seen[out_view].any()
+    assert abs(seen.mean() - 0.57 * 0.64) < 0.02
+    # a surface 0.5 m in front hides the square; depth holes observe nothing; nor does a camera facing away
+    assert not observed_samples(pts, [(K, T, np.full_like(depth, 0.5))]).any()
+    holes = depth.copy()
+    holes[:, :32] = 0.0  # image columns u < 32: world x < 0.25 + 0.005
+    seen_h = observed_samples(pts, [(K, T, holes)])
+    assert not seen_h[pts[:, 0] < 0.24].any() and seen_h[in_view & (pts[:, 0] > 0.26)].all()
+    away = T.copy()
+    away[:3, :3] = np.diag([1.0, 1.0, 1.0])  # forward = +z, away from the square
+    assert not observed_samples(pts, [(K, away, depth)]).any()
+    # two views: the union
+    K2, T2, d2 = _top_view()
+    T2[:3, 3] = [0.75, 0.5, 1.0]
+    both = observed_samples(pts, [(K, T, depth), (K2, T2, d2)])
+    assert both.mean() > seen.mean() + 0.25 and (both | ~seen).all()
+    with pytest.raises(MetricInputError, match="view 0"):
+        observed_samples(pts, [(K[:2], T, depth)])
+
+
+def test_metrics_against_the_observed_surface():
+    """A map of the left half, seen by a camera over the left half: complete on what it saw."""
+    geo = _square((0, 0, 0, 0))
+    left = _grid(0, 0.5)
+    view = _top_view()
+    full = reconstruction_metrics(left, geo, num_samples=SAMPLES)
+    seen = reconstruction_metrics(left, geo, num_samples=SAMPLES, views=[view])
+    assert abs(full["completion_ratio"] - 0.57) < 0.02 and "observed_fraction" not in full
+    assert seen["completion_ratio"] > 0.99 and abs(seen["observed_fraction"] - 0.57 * 0.64) < 0.02
+    assert seen["accuracy"] == full["accuracy"] and seen["precision"] == full["precision"]
+    assert seen["completion"] < full["completion"]
+    labels = np.zeros(len(left), dtype=np.int64)
+    assert abs(miou_3d(left, labels, geo, num_samples=SAMPLES) - 0.57) < 0.02
+    assert miou_3d(left, labels, geo, num_samples=SAMPLES, views=[view]) > 0.99
+    # nothing observed: completion infinite, ratios 0
+    none = reconstruction_metrics(left, geo, num_samples=SAMPLES, views=[(view[0], view[1], np.zeros((64, 64)))])
+    assert none["observed_fraction"] == 0.0 and none["completion_ratio"] == 0.0 and none["completion"] == float("inf")

@@ -145,6 +145,20 @@ def test_gs4_run_writes_every_output(shared_data, tmp_path):
     assert len((out / "trajectory.txt").read_text().strip().splitlines()) == 7
 
 
+def test_gs4_run_3d_metrics_against_the_observed_surface(tmp_path):
+    """A synthetic scene knows its mesh: metrics.json has the 3D figures against what the
+    evaluated frames observed and against the whole mesh, which a 6-frame walk sees a small part of."""
+    out = tmp_path / "run"
+    r = _cli(["run", "--data", "synthetic:seed=3,frames=6", "--width", str(W), "--height", str(H), "--tracker", "gt",
+              "--predictor", "baseline", "--opt-iters", "0", "--out", str(out), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    seen, full = m["reconstruction"], m["reconstruction_full_mesh"]
+    assert 0.02 < seen["observed_fraction"] < 0.8 and "observed_fraction" not in full
+    assert seen["completion_ratio"] > full["completion_ratio"] + 0.1 and seen["accuracy"] == full["accuracy"]
+    assert m["miou_3d"] is not None and m["miou_3d_full_mesh"] is not None and m["reconstruction_note"]
+
+
 def test_gs4_run_bad_inputs_are_one_line_errors(shared_data, tmp_path):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text("base: base.yaml\nmapping:\n  silhouete_threshold: 0.3\n")
