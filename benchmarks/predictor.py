@@ -30,8 +30,8 @@ import numpy as np
 import torch
 
 from gs4.data import open_sequence, resize_frame
-from gs4.metrics import class_iou
 from gs4.data.single import shared_single_frames
+from gs4.metrics import class_iou
 from gs4.models import BaselinePredictor, load_predictor
 from gs4.train.predictor import PredictorDataConfig, build_scene, evaluate_frames, load_scene, scene_frame_pairs
 

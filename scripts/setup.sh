@@ -46,8 +46,7 @@ if [ ! -f "$stamp" ]; then
 fi
 # numba compiles the CPU kernels on first use (about 1.5 min cold): do it here, once per
 # version of their sources, rather than in the first frames of a run or the viewer.
-kstamp="$VENV/.gs4-kernels-$(cat "$ROOT"/gs4/render/_kernels.py "$ROOT"/gs4/render/_project_kernels.py \
-  "$ROOT"/gs4/models/_stem_kernel.py "$ROOT"/gs4/data/synthetic/kernels.py | sha1sum | cut -c1-12)"
+kstamp="$VENV/.gs4-kernels-$(grep -rl --include='*.py' 'njit' "$ROOT/gs4" | LC_ALL=C sort | xargs cat | sha1sum | cut -c1-12)"
 if [ ! -f "$kstamp" ]; then
   echo "[gs4 setup] compiling the CPU kernels (numba; once, about 1.5 minutes on 2 cores)"
   OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}" "$VENV/bin/python" -m gs4.warmup

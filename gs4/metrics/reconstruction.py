@@ -242,8 +242,8 @@ def miou_3d(
     gt_pts, face = sample_mesh_points(geometry, num_samples, seed=seed)
     gt_lab = np.asarray(geometry.face_labels, dtype=np.int64)[face]
     if views is not None:
-        seen = observed_samples(gt_pts, views)
-        gt_pts, gt_lab = gt_pts[seen], gt_lab[seen]
+        observed = observed_samples(gt_pts, views)
+        gt_pts, gt_lab = gt_pts[observed], gt_lab[observed]
     if num_classes is None:
         seen = np.concatenate([gt_lab[gt_lab != UNLABELLED], lab[lab != UNLABELLED]])
         num_classes = int(seen.max()) + 1 if seen.size else 1

@@ -285,7 +285,7 @@ def run(args: argparse.Namespace) -> int:
         "reconstruction": metrics.get("reconstruction"),
         "miou_3d_full_mesh": metrics.get("miou_3d_full_mesh"),
         "reconstruction_full_mesh": metrics.get("reconstruction_full_mesh"),
-        "reconstruction_note": RECONSTRUCTION_NOTE if metrics.get("reconstruction") is not None else None,
+        "reconstruction_note": RECONSTRUCTION_NOTE if "observed_fraction" in (metrics.get("reconstruction") or {}) else None,
         "num_gaussians": system.num_gaussians,
         "fps": (len(processed) - resumed_frames) / wall if wall > 0 else None,
         "resumed_from": args.resume,
