@@ -25,6 +25,7 @@ model:                     # the dense model's architecture and decoding setting
   init_opacity: 0.9
   subdivide: 2
   semantic_scale: 0.5
+  semantic_width: 160    # inference: the branch's pass at 160 px wide whatever the frame size (what it trains on)
   semantic_branch: true
 train_part: semantic_branch
 init_checkpoint: runs/train_semantic/predictor.pt   # the branch continues from its trained weights

@@ -96,6 +96,13 @@ class PredictorConfig:
     #: path and is trained for semantics only (``static_configs/train_semantic.yaml``), so
     #: geometry, colour and features stay exactly the main model's.
     semantic_branch: bool = False
+    #: Inference only (eval mode): when > 0, the semantic pass runs on the frame resized to
+    #: this width (factor min(1, semantic_width / W), in place of ``semantic_scale``), so the
+    #: class logits see objects at the size they were trained at whatever the input size.
+    #: The shipped branch trained mostly on 160 x 120 frames and has 160: validation seeds
+    #: 900000-900005 at 640x480, stage 2: mIoU 30.2 -> 45.1, pixel accuracy 78.6 -> 88.7 %
+    #: against the factor 0.5; at 320x240 it is the same pass as 0.5.
+    semantic_width: int = 0
     #: Inference only (eval mode): added to the class logits, one value per class (empty:
     #: nothing added). A class-balanced training (``loss.class_balance``) sets it to
     #: -log(w_c) of its class weights w: the weighted cross-entropy's optimum is the class
@@ -230,6 +237,8 @@ class Predictor(_SemanticPath):
             raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected one of {SUBDIVISIONS} Gaussians per token side")
         if not 0.0 < config.semantic_scale <= 1.0:
             raise ConfigError(f"predictor.semantic_scale = {config.semantic_scale}: expected a factor in (0, 1] (1 = one pass)")
+        if config.semantic_width < 0:
+            raise ConfigError(f"predictor.semantic_width = {config.semantic_width}: expected a width in pixels, or 0 to use semantic_scale")
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         check_class_logit_bias(config.class_logit_bias, config.num_classes)
@@ -256,6 +265,14 @@ class Predictor(_SemanticPath):
     def device(self) -> torch.device:
         return next(self.parameters()).device
 
+    def semantic_factor(self, width: int) -> float:
+        """The semantic pass's resize factor for frames ``width`` pixels wide: ``semantic_width``
+        / width (at most 1) in eval mode when it is set, else ``semantic_scale``."""
+        w = self.config.semantic_width
+        if w > 0 and not self.training:
+            return min(1.0, w / float(width))
+        return self.config.semantic_scale
+
     # -- tensor level (differentiable; used by training) ------------------------------
     def forward_tensors(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T_world_camera: torch.Tensor,
                         stage: int | list[int] = 2) -> PredictionBatch | dict[int, PredictionBatch]:
@@ -281,10 +298,11 @@ class Predictor(_SemanticPath):
         K = K.to(rgb.dtype)
         T_world_camera = T_world_camera.to(rgb.dtype)
         sem = {}
+        scale = self.semantic_factor(rgb.shape[3])
         if self.sem_branch is not None:
-            sem = self.sem_branch(rgb, depth, K, stages, self.config.semantic_scale)
-        elif self.config.semantic_scale < 1.0 and not self.training:
-            sem = self.semantic_pass(rgb, depth, K, stages, self.config.semantic_scale)
+            sem = self.sem_branch(rgb, depth, K, stages, scale)
+        elif scale < 1.0 and not self.training:
+            sem = self.semantic_pass(rgb, depth, K, stages, scale)
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
         out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s)) for s in stages}

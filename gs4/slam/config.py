@@ -28,11 +28,19 @@ class PredictorRunConfig:
     checkpoint: str = ""
     #: Class logits from a second pass at this fraction of the frame size (see
     #: ``gs4.models.PredictorConfig.semantic_scale``); None = the checkpoint's setting, 1 = one pass.
+    #: Setting it replaces the checkpoint's ``semantic_width`` too.
     semantic_scale: float | None = None
+    #: ... or at this width in pixels, whatever the frame size (``PredictorConfig.semantic_width``;
+    #: None = the checkpoint's setting, 0 = use the factor).
+    semantic_width: int | None = None
 
     def __post_init__(self) -> None:
         if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:
             raise ConfigError(f"predictor.semantic_scale: expected a factor in (0, 1] (1 = one pass) or null, got {self.semantic_scale}")
+        if self.semantic_width is not None and self.semantic_width < 0:
+            raise ConfigError(f"predictor.semantic_width: expected a width in pixels (0 = use semantic_scale) or null, got {self.semantic_width}")
+        if self.semantic_scale is not None and self.semantic_width:
+            raise ConfigError("predictor.semantic_scale and predictor.semantic_width: set one of them, not both")
 
 
 @dataclass

@@ -141,6 +141,9 @@ class SLAMSystem:
                 self.predictor = load_predictor(cfg.predictor.checkpoint or None, device=self.device)
                 if cfg.predictor.semantic_scale is not None:
                     self.predictor.config.semantic_scale = float(cfg.predictor.semantic_scale)
+                    self.predictor.config.semantic_width = 0
+                if cfg.predictor.semantic_width is not None:
+                    self.predictor.config.semantic_width = int(cfg.predictor.semantic_width)
                 if tuple(self.predictor.config.class_names) != self.class_names:
                     raise GS4Error(
                         f"the predictor was trained for classes {self.predictor.config.class_names}, the data has {list(self.class_names)}"

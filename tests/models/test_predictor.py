@@ -187,6 +187,28 @@ def test_semantic_pass_at_half_size(model):
             Predictor(replace(PredictorConfig(), semantic_scale=bad))
 
 
+def test_semantic_width_fixes_the_semantic_pass_size(model):
+    """semantic_width: in eval mode the pass runs at that width whatever the frame size (the
+    same pass as the factor it amounts to); training keeps semantic_scale; negative widths are errors."""
+    tm = copy.deepcopy(model)
+    f = _frame(w=128, h=96)
+    tm.config = replace(tm.config, semantic_width=32, semantic_scale=0.5)
+    assert tm.semantic_factor(128) == 0.25 and tm.semantic_factor(64) == 0.5 and tm.semantic_factor(16) == 1.0
+    assert tm.train().semantic_factor(128) == 0.5
+    tm.eval()
+    calls = []
+    orig = tm.semantic_pass
+    tm.semantic_pass = lambda *a: calls.append(a[-1]) or orig(*a)
+    by_width = tm.predict(f, stage=3)
+    assert calls == [0.25]  # the pass ran at 32 px wide
+    del tm.semantic_pass
+    ref = copy.deepcopy(tm)
+    ref.config = replace(ref.config, semantic_width=0, semantic_scale=0.25)
+    torch.testing.assert_close(by_width.sem_logits, ref.predict(f, stage=3).sem_logits, rtol=0, atol=0)
+    with pytest.raises(ConfigError, match="semantic_width"):
+        Predictor(replace(PredictorConfig(), semantic_width=-1))
+
+
 def test_class_logit_bias_is_added_at_inference_only(model):
     """class_logit_bias [C] shifts every Gaussian's class logits in eval mode, changes nothing
     else and nothing in training; a bias of the wrong length is a ConfigError naming it."""

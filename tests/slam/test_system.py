@@ -42,6 +42,20 @@ def test_steps_grow_map_track_and_evaluate():
     np.testing.assert_allclose(traj[5], seq[5].T_world_camera, atol=0.02)
 
 
+def test_semantic_pass_size_overrides():
+    """predictor.semantic_scale replaces the checkpoint's semantic_width; predictor.semantic_width sets it; not both."""
+    from gs4.errors import ConfigError
+
+    system, _ = _system(**{"predictor.kind": "learned"})
+    assert system.predictor.config.semantic_width == 160  # the shipped checkpoint's
+    system, _ = _system(**{"predictor.kind": "learned", "predictor.semantic_scale": 1.0})
+    assert system.predictor.config.semantic_width == 0 and system.predictor.semantic_factor(W) == 1.0
+    system, _ = _system(**{"predictor.kind": "learned", "predictor.semantic_width": 40})
+    assert system.predictor.semantic_factor(W) == 0.5
+    with pytest.raises(ConfigError, match="not both"):
+        _system(**{"predictor.semantic_scale": 0.5, "predictor.semantic_width": 40})
+
+
 def test_snapshot_render_stage_switch_and_optimise_now():
     system, seq = _system(**{"optimiser.iterations": 0})
     for i in range(3):
