@@ -21,9 +21,9 @@ depth anywhere raises :class:`~gs4.errors.DataError`.
 Semantics: a per-token classifier on f_i (not a Mask2Former query head): at stage 2 and
 320x240 it adds ~0.1 ms, where a query decoder with masked cross-attention would cost a
 large part of the 80 ms budget of a 2-core CPU. At inference the class logits come from a
-second pass over the frame at ``semantic_scale`` (half size by default), and with
-``semantic_branch`` from a network of their own trained for semantics only
-(:class:`SemanticBranch`); see :class:`PredictorConfig`.
+second pass over the frame at ``semantic_scale`` (half size by default) or at a fixed
+``semantic_width``, and with ``semantic_branch`` from a network of their own trained for
+semantics only (:class:`SemanticBranch`); see :class:`PredictorConfig`.
 """
 
 from __future__ import annotations
