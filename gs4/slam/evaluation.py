@@ -84,10 +84,13 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
     conf_total = None
     lpips_vals: list[float] = []
     lpips_note = ""
-    views = []  # (K, ground-truth T_world_camera, depth) of the evaluated frames: what the sequence observed
+    geometry = sequence.geometry() if reconstruction else None
+    # (K, ground-truth T_world_camera, depth) of the evaluated frames: what the sequence observed.
+    # Kept only when there is a mesh to cull (a long run would otherwise hold every evaluated depth map).
+    views = []
     for i in evaluated:
         frame = sequence[i]
-        if frame.T_world_camera is not None:
+        if geometry is not None and frame.T_world_camera is not None:
             views.append((frame.K, frame.T_world_camera, frame.depth))
         m, conf, (pred, gt) = _frame_metrics(system, frame, traj[i], semantics)
         value, lpips_note = lpips_or_none(pred, gt)
@@ -110,7 +113,6 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
     if result["lpips"] is None:
         result["lpips_note"] = lpips_note
     result["ate_rmse_cm"] = trajectory_error_cm(traj, reference) if reference else None
-    geometry = sequence.geometry() if reconstruction else None
     for key in ("miou_3d", "reconstruction", "miou_3d_full_mesh", "reconstruction_full_mesh"):
         result[key] = None
     if geometry is not None and len(system.map):
