@@ -110,6 +110,15 @@ class PredictorConfig:
     #: adjustment). Shipped checkpoint, held-out synthetic, stage 2, 320x240 (10 scenes):
     #: mIoU 55.9 -> 56.8, pixel accuracy 87.7 -> 88.8 % (docs/training/semantic.md).
     class_logit_bias: list[float] = field(default_factory=list)
+    #: Inference only (eval mode): in each frame, a class that is the top class of fewer than
+    #: this fraction of the frame's Gaussians is ranked last in every Gaussian of that frame
+    #: (its logit set 10 below the Gaussian's lowest), so each Gaussian takes its best class
+    #: among those the frame shows enough of (0: off). Specks of a class the frame hardly
+    #: shows are mostly errors: a class that is only predicted counts 0 in the mIoU. The
+    #: shipped checkpoint has 0.01, chosen on validation seeds 900000-900005 (320x240,
+    #: stage 2 / 3 / 4 mIoU 40.5 -> 48.1, 37.9 -> 48.1, 43.9 -> 46.8 with the same mIoU over
+    #: the ground-truth classes and pixel accuracy; docs/training/semantic.md, session 12).
+    min_class_fraction: float = 0.0
 
     @property
     def num_classes(self) -> int:
@@ -242,6 +251,8 @@ class Predictor(_SemanticPath):
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         check_class_logit_bias(config.class_logit_bias, config.num_classes)
+        if not 0.0 <= config.min_class_fraction < 1.0:
+            raise ConfigError(f"predictor.min_class_fraction = {config.min_class_fraction}: expected a fraction in [0, 1) (0 = off)")
         self.config = config
         self._build_semantic_path(config)
         Fd = config.feature_dim
@@ -321,6 +332,8 @@ class Predictor(_SemanticPath):
             sem = _to_cells(self.sem_head(x), g)  # [B, h, w, C]
         if cfg.class_logit_bias and not self.training:
             sem = sem + torch.tensor(cfg.class_logit_bias, device=sem.device, dtype=sem.dtype)
+        if cfg.min_class_fraction > 0 and not self.training:
+            sem = suppress_rare_classes(sem, base.valid, cfg.min_class_fraction)
         assert sem.shape[1:3] == (h, w), (sem.shape, h, w)  # else the semantic pass's, on this grid
         x = x.repeat_interleave(g, dim=1).repeat_interleave(g, dim=2) if g > 1 else x  # each cell keeps its token's feature
         dxy = torch.tanh(geo[..., _GEO["dxy"]]) * (cfg.max_offset * stride)
@@ -383,6 +396,26 @@ class Predictor(_SemanticPath):
         finally:
             self.train(was_training)
         return batch.gaussians(0, frame.index)
+
+
+def suppress_rare_classes(sem: torch.Tensor, valid: torch.Tensor, fraction: float) -> torch.Tensor:
+    """Class logits with each frame's rare classes ranked last.
+
+    sem: [B, h, w, C] class logits; valid: [B, h, w] bool, the cells that become Gaussians.
+    A class that is the top class of fewer than ``fraction`` of a frame's valid cells (none
+    included) gets, in every cell of that frame, a logit 10 below the cell's lowest. Every
+    valid cell then has its top class among the frame's frequent ones (the most frequent
+    class always covers at least 1 / C of the cells, so for fraction <= 1 / C there is one).
+    """
+    assert sem.ndim == 4 and valid.shape == sem.shape[:3], (sem.shape, valid.shape)
+    B, h, w, C = sem.shape
+    top = F.one_hot(sem.argmax(-1), C) * valid[..., None]  # [B, h, w, C]
+    counts = top.sum((1, 2)).to(sem.dtype)  # [B, C]
+    n = valid.sum((1, 2)).to(sem.dtype)  # [B]
+    rare = counts < fraction * n[:, None]  # [B, C]
+    rare &= ~rare.all(1, keepdim=True)  # no class frequent enough (fraction > 1 / C): the frame stays as it is
+    low = sem.amin(-1, keepdim=True) - 10.0
+    return torch.where(rare[:, None, None, :], low, sem)
 
 
 def _token_valid(depth: torch.Tensor, stage: int) -> torch.Tensor:

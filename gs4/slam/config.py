@@ -33,6 +33,10 @@ class PredictorRunConfig:
     #: ... or at this width in pixels, whatever the frame size (``PredictorConfig.semantic_width``;
     #: None = the checkpoint's setting, 0 = use the factor).
     semantic_width: int | None = None
+    #: A class that is the top class of fewer than this fraction of a frame's Gaussians is
+    #: ranked last in that frame (``PredictorConfig.min_class_fraction``; None = the
+    #: checkpoint's setting, 0 = off).
+    min_class_fraction: float | None = None
 
     def __post_init__(self) -> None:
         if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:
@@ -41,6 +45,8 @@ class PredictorRunConfig:
             raise ConfigError(f"predictor.semantic_width: expected a width in pixels (0 = use semantic_scale) or null, got {self.semantic_width}")
         if self.semantic_scale is not None and self.semantic_width:
             raise ConfigError("predictor.semantic_scale and predictor.semantic_width: set one of them, not both")
+        if self.min_class_fraction is not None and not 0.0 <= self.min_class_fraction < 1.0:
+            raise ConfigError(f"predictor.min_class_fraction: expected a fraction in [0, 1) (0 = off) or null, got {self.min_class_fraction}")
 
 
 @dataclass

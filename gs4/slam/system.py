@@ -144,6 +144,8 @@ class SLAMSystem:
                     self.predictor.config.semantic_width = 0
                 if cfg.predictor.semantic_width is not None:
                     self.predictor.config.semantic_width = int(cfg.predictor.semantic_width)
+                if cfg.predictor.min_class_fraction is not None:
+                    self.predictor.config.min_class_fraction = float(cfg.predictor.min_class_fraction)
                 if tuple(self.predictor.config.class_names) != self.class_names:
                     raise GS4Error(
                         f"the predictor was trained for classes {self.predictor.config.class_names}, the data has {list(self.class_names)}"

@@ -14,7 +14,7 @@ from gs4.errors import CheckpointError, ConfigError, DataError
 from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
 from gs4.models.attention2d import LocalAttention2d
 from gs4.models.backbone import BackboneConfig, RGBDBackbone, simplify_for_inference_, wheel_weights_path
-from gs4.models.predictor import frame_tensors, predictor_state, start_from_checkpoint
+from gs4.models.predictor import frame_tensors, predictor_state, start_from_checkpoint, suppress_rare_classes
 from gs4.train.common import save_checkpoint
 
 
@@ -229,6 +229,55 @@ def test_class_logit_bias_is_added_at_inference_only(model):
     for bad in ([0.0] * (model.num_classes - 1), [float("nan")] * model.num_classes):
         with pytest.raises(ConfigError, match="class_logit_bias"):
             Predictor(replace(PredictorConfig(), class_logit_bias=bad))
+
+
+def test_suppress_rare_classes_ranks_a_frames_rare_classes_last():
+    """A class that is the top class of fewer than the fraction of a frame's valid cells
+    (counted per frame, invalid cells ignored) ends up below every other class of every
+    cell of that frame; frequent classes keep their logits; a frame where no class is
+    frequent enough is left alone."""
+    C = 4
+    sem = torch.zeros(2, 4, 5, C)
+    sem[..., 0] = 1.0  # class 0 tops most cells
+    sem[0, 0, 0, 2] = 5.0  # frame 0: class 2 tops 1 of 20 cells (5 %)
+    sem[0, 1, :3, 1] = 5.0  # class 1 tops 3 cells (15 %)
+    sem[1, :, :2, 3] = 5.0  # frame 1: class 3 tops 8 cells, but only 2 of them are valid ...
+    valid = torch.ones(2, 4, 5, dtype=torch.bool)
+    valid[1, 1:, :] = False  # ... of 5 valid cells: 40 %
+    out = suppress_rare_classes(sem, valid, 0.1)
+    top = out.argmax(-1)
+    assert int(top[0, 0, 0]) == 0 and (top[0, 1, :3] == 1).all()  # the speck of class 2 falls back to its next best
+    below = out.amin(-1, keepdim=True)
+    for c in (2, 3):  # class 3 is absent from frame 0 (0 cells): rare as well
+        assert (out[0, ..., c] < below[0, ..., 0] + 1e-6).all() and (out[0, ..., c] <= out[0, ..., 0] - 10).all()
+    torch.testing.assert_close(out[0, ..., :2], sem[0, ..., :2], rtol=0, atol=0)
+    assert (top[1][valid[1]] != 2).all() and (top[1, 0, :2] == 3).all()  # frame 1: class 3 frequent among valid cells
+    torch.testing.assert_close(out[1, ..., 0], sem[1, ..., 0], rtol=0, atol=0)
+    torch.testing.assert_close(suppress_rare_classes(sem, valid, 0.9), sem, rtol=0, atol=0)  # nothing tops 90 %: unchanged
+
+
+def test_min_class_fraction_applies_at_inference_only(model):
+    """min_class_fraction only touches the class logits, only in eval mode; out of [0, 1) it
+    is a ConfigError naming it."""
+    f = _frame(w=96, h=64)
+    tm = copy.deepcopy(model)
+    tm.config = replace(tm.config, min_class_fraction=0.2)
+    plain, filtered = model.predict(f, stage=2), tm.predict(f, stage=2)
+    top = filtered.sem_logits.argmax(-1)
+    counts = torch.bincount(top, minlength=model.num_classes)
+    assert (counts[counts > 0] >= 0.2 * len(top)).all()
+    assert len(torch.bincount(plain.sem_logits.argmax(-1)).nonzero()) > len(counts.nonzero())  # the untrained model has specks
+    for name in ("means", "scales", "opacities", "colors", "features"):
+        torch.testing.assert_close(getattr(filtered, name), getattr(plain, name), rtol=0, atol=0)
+    tm.config = replace(tm.config, semantic_scale=1.0)
+    ref = copy.deepcopy(tm)
+    ref.config = replace(ref.config, min_class_fraction=0.0)
+    x = _tensors(f)
+    torch.testing.assert_close(tm.train().forward_tensors(*x, stage=2).sem_logits, ref.train().forward_tensors(*x, stage=2).sem_logits,
+                               rtol=0, atol=0)
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ConfigError, match="min_class_fraction"):
+            Predictor(replace(PredictorConfig(), min_class_fraction=bad))
 
 
 def test_semantic_branch_starts_as_the_semantic_pass_and_leaves_geometry_alone(tmp_path, model):

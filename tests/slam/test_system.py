@@ -56,6 +56,18 @@ def test_semantic_pass_size_overrides():
         _system(**{"predictor.semantic_scale": 0.5, "predictor.semantic_width": 40})
 
 
+def test_min_class_fraction_override():
+    """predictor.min_class_fraction: None keeps the checkpoint's (0.01 shipped), a value sets it, out of [0, 1) is an error."""
+    from gs4.errors import ConfigError
+
+    system, _ = _system(**{"predictor.kind": "learned"})
+    assert system.predictor.config.min_class_fraction == 0.01
+    system, _ = _system(**{"predictor.kind": "learned", "predictor.min_class_fraction": 0.0})
+    assert system.predictor.config.min_class_fraction == 0.0
+    with pytest.raises(ConfigError, match="min_class_fraction"):
+        _system(**{"predictor.min_class_fraction": 1.5})
+
+
 def test_snapshot_render_stage_switch_and_optimise_now():
     system, seq = _system(**{"optimiser.iterations": 0})
     for i in range(3):
