@@ -91,13 +91,15 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cache", default=".cache/predictor_scenes")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--runtime", default="auto", choices=["auto", "torch", "onnxruntime"],
+                    help="what runs the backbones (auto: ONNX Runtime on CPU when installed)")
     ap.add_argument("--per-class", action="store_true", help="per-class pixel counts and IoU of the learned model (synthetic)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     torch.set_num_threads(args.threads)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
     big = max(sizes)
-    model = load_predictor(args.checkpoint)
+    model = load_predictor(args.checkpoint, runtime=args.runtime)
     base = BaselinePredictor(model.num_classes, model.feature_dim, radius_factor=args.baseline_radius)
     g = model.config.subdivide
     contenders = [("learned", model), ("baseline", base)]
@@ -110,7 +112,7 @@ def main() -> int:
     }
     results = []
     hdr = f"{'data':32s} {'size':8s} st {'model':8s} {'PSNR in':>8s} {'dL1 in':>7s} {'PSNR nv':>8s} {'dL1 nv':>7s} {'mIoU':>6s} {'mIoUgt':>6s} {'pxacc':>6s} {'N':>6s} {'ms':>6s}"
-    print(f"uptime load: {os.getloadavg()}  (timings on a shared 2-core box may be inflated)")
+    print(f"uptime load: {os.getloadavg()}  (timings on a shared 2-core box may be inflated); backbones run in {model.runtime}")
     print(hdr)
     for name, by_size in sets.items():
         for size in sizes:

@@ -238,6 +238,9 @@ class RGBDBackbone(nn.Module):
         self.lateral = nn.ModuleDict({str(i): nn.Conv2d(enc_channels[i], d, 1) for i in levels})
         self.smooth = nn.ModuleDict({str(i): _SepConv(d) for i in levels})
         self.memory_format = torch.contiguous_format
+        #: An :class:`gs4.models.onnx_runtime.OnnxBackbone` that runs :meth:`features` in eval
+        #: mode without autograd on CPU (None: always torch); see ``Predictor.set_runtime``.
+        self.onnx = None
 
     def channels_last_(self, enabled: bool = True) -> "RGBDBackbone":
         """Keep weights and activations in channels-last (NHWC) memory order (in place).
@@ -305,6 +308,13 @@ class RGBDBackbone(nn.Module):
         h, w = rgb.shape[2:]
         assert h % 32 == 0 and w % 32 == 0, f"backbone input must be divisible by 32, got {h}x{w}"
         x, d = self.normalise_inputs(rgb, depth, K)
+        if self.onnx is not None and not self.training and not torch.is_grad_enabled() and x.device.type == "cpu" and x.dtype == torch.float32:
+            return self.onnx(self, x, d)
+        return self.features(x, d)
+
+    def features(self, x: torch.Tensor, d: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor | None]]:
+        """(enc, dec) from the normalised inputs x [B, 3, H, W] and d [B, depth_channels, H, W]
+        (:meth:`normalise_inputs`): all the convolutions, what :attr:`onnx` runs instead at inference."""
         x, d = x.contiguous(memory_format=self.memory_format), d.contiguous(memory_format=self.memory_format)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
             y = self.stages[0](self.stem(x))

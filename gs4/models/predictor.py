@@ -263,6 +263,7 @@ class Predictor(_SemanticPath):
         if self.sem_branch is not None:
             self.sem_head.requires_grad_(False)  # unused: the branch gives the class logits
         self.fused = False
+        self.runtime = "torch"
 
     @property
     def num_classes(self) -> int:
@@ -378,6 +379,29 @@ class Predictor(_SemanticPath):
             fuse_batchnorm_(backbone)
             simplify_for_inference_(backbone)
         self.fused = True
+        return self
+
+    def set_runtime(self, runtime: str = "auto") -> "Predictor":
+        """Which library runs the backbones' convolutions at inference (in place).
+
+        ``torch``; ``onnxruntime`` (:mod:`gs4.models.onnx_runtime`: the same outputs up to
+        float rounding, about 2-3x faster on CPU); ``auto``: ONNX Runtime when the model is on
+        the CPU and ``onnx`` / ``onnxruntime`` are installed, else torch. Training and anything
+        under autograd always run in torch. ``self.runtime`` says which one was chosen.
+        """
+        from gs4.models.onnx_runtime import RUNTIMES, OnnxBackbone, onnxruntime_available
+
+        if runtime not in RUNTIMES:
+            raise ConfigError(f"predictor runtime = {runtime!r}: expected one of {list(RUNTIMES)}")
+        on_cpu = self.device.type == "cpu"
+        if runtime == "onnxruntime" and not on_cpu:
+            raise ConfigError(f"predictor runtime = 'onnxruntime' runs on the CPU only; the model is on {self.device}")
+        if runtime == "onnxruntime" and not onnxruntime_available():
+            raise ConfigError("predictor runtime = 'onnxruntime' needs the onnx and onnxruntime packages (pip install onnx onnxruntime)")
+        use = runtime == "onnxruntime" or (runtime == "auto" and on_cpu and onnxruntime_available())
+        for backbone in [self.backbone] + ([self.sem_branch.backbone] if self.sem_branch is not None else []):
+            backbone.onnx = OnnxBackbone(fallback=runtime == "auto") if use else None
+        self.runtime = "onnxruntime" if use else "torch"
         return self
 
     # -- frame level (inference) -------------------------------------------------------
@@ -589,12 +613,13 @@ def start_from_checkpoint(model: Predictor, checkpoint: str | Path) -> None:
 
 
 def load_predictor(checkpoint: str | Path | None = None, device="cpu", expect: PredictorConfig | None = None,
-                   fuse: bool = True) -> Predictor:
+                   fuse: bool = True, runtime: str = "auto") -> Predictor:
     """The predictor from a checkpoint (default: the shipped ``checkpoints/predictor.pt``), in eval mode.
 
     ``expect``: a config the checkpoint must match (classes, stages, sizes); a mismatch is a
     CheckpointError saying what differs. ``fuse``: fold BatchNorm into the convolutions
-    (same predictions, faster; inference only).
+    (same predictions, faster; inference only). ``runtime``: what runs the backbones at
+    inference (:meth:`Predictor.set_runtime`; ``auto``: ONNX Runtime on CPU when installed).
     """
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
     ckpt = read_checkpoint(path)
@@ -603,4 +628,5 @@ def load_predictor(checkpoint: str | Path | None = None, device="cpu", expect: P
     model = Predictor(cfg)
     load_state_checked(model, ckpt["model"], path)
     model = model.to(device).eval()
-    return model.fuse_for_inference() if fuse else model
+    model = model.fuse_for_inference() if fuse else model
+    return model.set_runtime(runtime)

@@ -37,6 +37,9 @@ class PredictorRunConfig:
     #: ranked last in that frame (``PredictorConfig.min_class_fraction``; None = the
     #: checkpoint's setting, 0 = off).
     min_class_fraction: float | None = None
+    #: What runs the backbones' convolutions at inference (``Predictor.set_runtime``): ``auto``
+    #: (ONNX Runtime on CPU when installed, else torch), ``torch`` or ``onnxruntime``.
+    runtime: Literal["auto", "torch", "onnxruntime"] = "auto"
 
     def __post_init__(self) -> None:
         if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:

@@ -138,7 +138,7 @@ class SLAMSystem:
             if cfg.predictor.kind == "learned":
                 from gs4.models.predictor import load_predictor
 
-                self.predictor = load_predictor(cfg.predictor.checkpoint or None, device=self.device)
+                self.predictor = load_predictor(cfg.predictor.checkpoint or None, device=self.device, runtime=cfg.predictor.runtime)
                 if cfg.predictor.semantic_scale is not None:
                     self.predictor.config.semantic_scale = float(cfg.predictor.semantic_scale)
                     self.predictor.config.semantic_width = 0

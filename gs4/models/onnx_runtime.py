@@ -1,0 +1,126 @@
+"""ONNX Runtime for the convolutional backbones at inference on CPU.
+
+PyTorch's eager CPU convolutions spend much of an EfficientNet-Lite forward outside the
+arithmetic: separate ReLU6 clamps, zero-padded copies for the "same" padding, one kernel
+launch per operation. ONNX Runtime runs the same graph with the activations and paddings
+fused into the convolutions. On this project's 2-core box (interleaved runs, 2 threads) the
+shipped predictor's main backbone at 320x256 took 44.5 ms in torch and 20.1 ms in ONNX
+Runtime, its semantic branch's at 160x128 19.6 and 5.7 ms, with outputs equal to a relative
+4e-6 (``benchmarks/predictor.py --runtime``).
+
+:class:`OnnxBackbone` exports :meth:`gs4.models.backbone.RGBDBackbone.features` (the
+convolutions after the input normalisation) once, with the batch and image size left
+dynamic, and runs it in an ``onnxruntime.InferenceSession``. The session holds a copy of the
+weights, so every call first checks that none of the backbone's parameters or buffers was
+replaced or changed in place since the export (tensor version counters: ``load_state_dict``,
+optimiser steps and ``torch.no_grad()`` in-place edits all count) and exports again if one
+was. Training, autograd and non-CPU tensors never come here (``RGBDBackbone.forward``).
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import torch
+from torch import nn
+
+from gs4.errors import GS4Error
+
+RUNTIMES = ("auto", "torch", "onnxruntime")
+
+
+def onnxruntime_available() -> bool:
+    try:
+        import onnx  # noqa: F401  (torch.onnx.export needs it)
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _Features(nn.Module):
+    """``RGBDBackbone.features`` as a module returning a flat tuple (enc levels, then the decoder levels that exist)."""
+
+    def __init__(self, backbone: nn.Module) -> None:
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, x: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        enc, dec = self.backbone.features(x, d)
+        return tuple(enc) + tuple(t for t in dec if t is not None)
+
+
+class OnnxBackbone:
+    """Runs a backbone's ``features(x, d)`` in ONNX Runtime (CPU, float32, eval mode, no autograd).
+
+    ``threads``: ONNX Runtime's intra-op threads (None: torch's at the first call). Its
+    workers do not spin between calls (``session.intra_op.allow_spinning = 0``), so they do
+    not take the cores from torch's threads on a small machine. ``fallback``: if the export
+    or the session fails, warn once and run the backbone in torch from then on (else raise).
+    """
+
+    def __init__(self, threads: int | None = None, fallback: bool = True) -> None:
+        self.threads = threads
+        self.fallback = fallback
+        self.failed = False
+        self._session = None
+        self._key: tuple | None = None
+        self._dec_present: list[bool] = []
+        self.exports = 0
+
+    def __deepcopy__(self, memo) -> "OnnxBackbone":
+        return OnnxBackbone(self.threads, self.fallback)  # a copy exports its own weights at its first call
+
+    def __getstate__(self) -> dict:
+        return {"threads": self.threads, "fallback": self.fallback}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["threads"], state["fallback"])
+
+    @staticmethod
+    def _weights_key(backbone: nn.Module) -> tuple:
+        return tuple((id(t), t._version) for t in list(backbone.parameters()) + list(backbone.buffers()))
+
+    def _export(self, backbone: nn.Module, x: torch.Tensor, d: torch.Tensor) -> None:
+        import onnxruntime as ort
+
+        buf = io.BytesIO()
+        dyn = {0: "batch", 2: "height", 3: "width"}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
+            # The exporter puts the module back in the mode it found it in, recursively: a new
+            # wrapper is in training mode, so give it the backbone's (eval) mode first.
+            torch.onnx.export(_Features(backbone).train(backbone.training), (x, d), buf, input_names=["x", "d"], opset_version=17, dynamo=False,
+                              dynamic_axes={"x": dyn, "d": dyn})
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(self.threads or torch.get_num_threads())
+        opts.inter_op_num_threads = 1
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self._session = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+        self._dec_present = [level >= backbone.min_level - 1 for level in range(4)]  # as RGBDBackbone.features fills them
+        self.exports += 1
+
+    def __call__(self, backbone: nn.Module, x: torch.Tensor, d: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor | None]]:
+        """(enc, dec) of ``backbone.features(x, d)``. x [B, 3, H, W], d [B, Cd, H, W], float32 on CPU."""
+        if x.device.type != "cpu" or x.dtype != torch.float32:
+            raise GS4Error(f"ONNX Runtime backbone: expected float32 CPU inputs, got {x.dtype} on {x.device}")
+        if self.failed:
+            return backbone.features(x, d)
+        key = self._weights_key(backbone)
+        try:
+            if self._session is None or key != self._key:
+                self._export(backbone, x, d)
+                self._key = key
+            out = self._session.run(None, {"x": x.contiguous().numpy(), "d": d.contiguous().numpy()})
+        except Exception as exc:  # the exporter and onnxruntime raise many types
+            if not self.fallback:
+                raise GS4Error(f"ONNX Runtime backbone failed ({type(exc).__name__}: {exc})") from exc
+            warnings.warn(f"ONNX Runtime backbone failed ({type(exc).__name__}: {exc}); running it in torch from now on", RuntimeWarning)
+            self.failed = True
+            return backbone.features(x, d)
+        enc = [torch.from_numpy(o) for o in out[:4]]
+        it = iter(out[4:])
+        dec = [torch.from_numpy(next(it)) if present else None for present in self._dec_present]
+        return enc, dec
