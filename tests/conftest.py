@@ -4,6 +4,15 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# The predictor's ONNX exports go to a folder of this test session, not the user's cache
+# (subprocesses started by tests inherit it, so they reuse the session's exports).
+if "GS4_ONNX_CACHE" not in os.environ:
+    import atexit
+    import shutil
+    import tempfile
+
+    os.environ["GS4_ONNX_CACHE"] = tempfile.mkdtemp(prefix="gs4-onnx-")
+    atexit.register(shutil.rmtree, os.environ["GS4_ONNX_CACHE"], ignore_errors=True)
 
 import torch  # noqa: E402
 

@@ -6,7 +6,7 @@ launch per operation. ONNX Runtime runs the same graph with the activations and 
 fused into the convolutions. On this project's 2-core box (interleaved runs, 2 threads) the
 shipped predictor's main backbone at 320x256 took 44.5 ms in torch and 20.1 ms in ONNX
 Runtime, its semantic branch's at 160x128 19.6 and 5.7 ms, with outputs equal to a relative
-4e-6 (``benchmarks/predictor.py --runtime``).
+4e-6 (README, "ONNX Runtime for the backbones").
 
 :class:`OnnxBackbone` exports :meth:`gs4.models.backbone.RGBDBackbone.features` (the
 convolutions after the input normalisation) once, with the batch and image size left
@@ -15,12 +15,19 @@ weights, so every call first checks that none of the backbone's parameters or bu
 replaced or changed in place since the export (tensor version counters: ``load_state_dict``,
 optimiser steps and ``torch.no_grad()`` in-place edits all count) and exports again if one
 was. Training, autograd and non-CPU tensors never come here (``RGBDBackbone.forward``).
+Exports are kept by a digest of the module's structure and weights, in the process and in
+:func:`disk_cache_dir`, so loading the same checkpoint again skips the export (about 2.6 s
+for the shipped predictor's two backbones).
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import os
+import tempfile
 import warnings
+from pathlib import Path
 
 import torch
 from torch import nn
@@ -37,6 +44,75 @@ def onnxruntime_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+#: Exported models of this process by :func:`_model_digest`, oldest first: a backbone with
+#: the same modules and weights as one exported before (another load of the same checkpoint,
+#: a copy of a model) skips the export (about 2 s for the shipped main backbone); so does one
+#: found in :func:`disk_cache_dir` from an earlier process.
+_EXPORTED: dict[str, bytes] = {}
+_EXPORT_CACHE_SIZE = 8
+
+
+_OPSET = 17
+
+
+def disk_cache_dir() -> Path | None:
+    """Where exported models are kept between processes: ``$GS4_ONNX_CACHE`` (empty or ``0``:
+    nowhere), else ``~/.cache/gs4/onnx``. Files are named by :func:`_model_digest`, so a
+    changed model never reads a stale file."""
+    value = os.environ.get("GS4_ONNX_CACHE")
+    if value is not None:
+        return None if value in ("", "0") else Path(value).expanduser()
+    return Path("~/.cache/gs4/onnx").expanduser()
+
+
+def _read_disk_cache(digest: str) -> bytes | None:
+    folder = disk_cache_dir()
+    if folder is None:
+        return None
+    try:
+        return (folder / f"{digest}.onnx").read_bytes()
+    except OSError:
+        return None
+
+
+def _write_disk_cache(digest: str, model: bytes) -> None:
+    """Keep an export for later processes (temporary file + rename; an unwritable cache is skipped)."""
+    folder = disk_cache_dir()
+    if folder is None:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, suffix=".tmp", delete=False) as f:
+            f.write(model)
+        os.replace(f.name, folder / f"{digest}.onnx")
+    except OSError:
+        pass
+
+
+def _model_digest(module: nn.Module) -> str:
+    """SHA-1 of a module's structure (its repr: layers, paddings, strides), its state's names,
+    shapes and values, and the exporting torch version and opset."""
+    h = hashlib.sha1(f"{torch.__version__}|opset {_OPSET}|{module!r}".encode())
+    for name, t in module.state_dict().items():
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}:{tuple(t.shape)}:{t.dtype}".encode())
+        h.update(t.view(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def _export_features(backbone: nn.Module, x: torch.Tensor, d: torch.Tensor) -> bytes:
+    """The ONNX model of ``backbone.features`` (dynamic batch and image size), traced at x, d."""
+    buf = io.BytesIO()
+    dyn = {0: "batch", 2: "height", 3: "width"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
+        # The exporter puts the module back in the mode it found it in, recursively: a new
+        # wrapper is in training mode, so give it the backbone's (eval) mode first.
+        torch.onnx.export(_Features(backbone).train(backbone.training), (x, d), buf, input_names=["x", "d"], opset_version=_OPSET,
+                          dynamo=False, dynamic_axes={"x": dyn, "d": dyn})
+    return buf.getvalue()
 
 
 class _Features(nn.Module):
@@ -67,7 +143,8 @@ class OnnxBackbone:
         self._session = None
         self._key: tuple | None = None
         self._dec_present: list[bool] = []
-        self.exports = 0
+        self.exports = 0  # sessions built for new weights (exported or from the process's cache)
+        self.cache_hits = 0
 
     def __deepcopy__(self, memo) -> "OnnxBackbone":
         return OnnxBackbone(self.threads, self.fallback)  # a copy exports its own weights at its first call
@@ -85,20 +162,28 @@ class OnnxBackbone:
     def _export(self, backbone: nn.Module, x: torch.Tensor, d: torch.Tensor) -> None:
         import onnxruntime as ort
 
-        buf = io.BytesIO()
-        dyn = {0: "batch", 2: "height", 3: "width"}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
-            # The exporter puts the module back in the mode it found it in, recursively: a new
-            # wrapper is in training mode, so give it the backbone's (eval) mode first.
-            torch.onnx.export(_Features(backbone).train(backbone.training), (x, d), buf, input_names=["x", "d"], opset_version=17, dynamo=False,
-                              dynamic_axes={"x": dyn, "d": dyn})
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(self.threads or torch.get_num_threads())
         opts.inter_op_num_threads = 1
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self._session = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+        digest = _model_digest(backbone)
+        model = _EXPORTED.get(digest) or _read_disk_cache(digest)
+        session = None
+        if model is not None:
+            try:
+                session = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+                self.cache_hits += 1
+            except Exception:  # a damaged cache file: export again
+                session = None
+        if session is None:
+            model = _export_features(backbone, x, d)
+            _write_disk_cache(digest, model)
+            session = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+        _EXPORTED[digest] = model
+        while len(_EXPORTED) > _EXPORT_CACHE_SIZE:
+            _EXPORTED.pop(next(iter(_EXPORTED)))
+        self._session = session
         self._dec_present = [level >= backbone.min_level - 1 for level in range(4)]  # as RGBDBackbone.features fills them
         self.exports += 1
 

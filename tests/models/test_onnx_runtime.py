@@ -10,7 +10,8 @@ import torch
 from gs4.data.frame import Frame
 from gs4.errors import ConfigError, GS4Error
 from gs4.models import Predictor, PredictorConfig
-from gs4.models.onnx_runtime import OnnxBackbone, onnxruntime_available
+from gs4.models import onnx_runtime
+from gs4.models.onnx_runtime import OnnxBackbone, disk_cache_dir, onnxruntime_available
 
 pytestmark = pytest.mark.skipif(not onnxruntime_available(), reason="onnx / onnxruntime not installed")
 
@@ -65,7 +66,7 @@ def test_onnx_backbone_matches_torch_at_any_size_with_one_export(model):
             assert [t.shape for t in enc] == [t.shape for t in enc_t]
             _assert_close(enc, enc_t)
             _assert_close(dec, dec_t)
-        assert bb.onnx.exports == 1 and not any(m.training for m in bb.modules())  # the export leaves eval mode alone
+        assert bb.onnx.exports == 1 and not bb.training and not bb.stages[0].training  # the export leaves eval mode alone
     finally:
         bb.onnx = None
 
@@ -113,14 +114,17 @@ def test_predictor_runtimes_give_the_same_gaussians(model):
         x, y = getattr(b, name), getattr(a, name)
         torch.testing.assert_close(x, y, rtol=1e-3, atol=1e-3 * float(y.abs().max()))
     assert ort_model.backbone.onnx.exports == 1 and ort_model.sem_branch.backbone.onnx.exports == 1
-    twin = copy.deepcopy(ort_model)  # a copy exports its own weights
+    twin = copy.deepcopy(ort_model)  # a copy builds its own session, from the process's export of the same weights
     torch.testing.assert_close(twin.predict(f, stage=2).means, b.means)
+    assert twin.backbone.onnx.exports == 1 and twin.backbone.onnx.cache_hits == 1
     with pytest.raises(ConfigError, match="runtime"):
         ref.set_runtime("tensorrt")
 
 
 def test_a_failed_export_falls_back_to_torch_or_raises(model, monkeypatch):
     bb = copy.deepcopy(model.backbone)
+    with torch.no_grad():
+        bb.lateral["3"].weight.mul_(1.01)  # weights no earlier test exported (else the process's cache has them)
     rgb, depth, K = _inputs(bb, 96, 64)
 
     def broken(*args, **kwargs):
@@ -137,3 +141,37 @@ def test_a_failed_export_falls_back_to_torch_or_raises(model, monkeypatch):
     bb.onnx = OnnxBackbone(threads=2, fallback=False)
     with torch.no_grad(), pytest.raises(GS4Error, match="unsupported operator"):
         bb(rgb, depth, K)
+
+
+def test_exports_are_kept_on_disk_for_later_processes(model, tmp_path, monkeypatch):
+    """An export is written to $GS4_ONNX_CACHE by its model digest and read back by a later
+    process without exporting; a damaged file is exported again; an empty value turns it off."""
+    monkeypatch.setenv("GS4_ONNX_CACHE", str(tmp_path))
+    bb = copy.deepcopy(model.backbone)
+    with torch.no_grad():
+        bb.lateral["2"].weight.mul_(0.99)  # weights of their own
+    rgb, depth, K = _inputs(bb, 96, 64)
+    bb.onnx = OnnxBackbone(threads=2, fallback=False)
+    with torch.no_grad():
+        ref = bb(rgb, depth, K)[0][-1]
+    files = list(tmp_path.iterdir())
+    assert len(files) == 1 and files[0].suffix == ".onnx" and bb.onnx.cache_hits == 0
+
+    def later_process(export_fails: bool):
+        monkeypatch.undo()  # the real exporter back
+        monkeypatch.setenv("GS4_ONNX_CACHE", str(tmp_path))
+        monkeypatch.setattr(onnx_runtime, "_EXPORTED", {})  # nothing in this process's memory
+        if export_fails:
+            monkeypatch.setattr(torch.onnx, "export", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("no export")))
+        twin = copy.deepcopy(bb)
+        twin.onnx = OnnxBackbone(threads=2, fallback=False)
+        with torch.no_grad():
+            torch.testing.assert_close(twin(rgb, depth, K)[0][-1], ref)
+        return twin.onnx
+
+    assert later_process(export_fails=True).cache_hits == 1  # read from disk: no export needed
+    files[0].write_bytes(b"not an onnx model")
+    assert later_process(export_fails=False).cache_hits == 0  # exported again ...
+    assert files[0].stat().st_size > 1000 and [f.name for f in tmp_path.iterdir()] == [files[0].name]  # ... and rewritten
+    monkeypatch.setenv("GS4_ONNX_CACHE", "")
+    assert disk_cache_dir() is None
