@@ -103,6 +103,11 @@ class PredictorConfig:
     #: 900000-900005 at 640x480, stage 2: mIoU 30.2 -> 45.1, pixel accuracy 78.6 -> 88.7 %
     #: against the factor 0.5; at 320x240 it is the same pass as 0.5.
     semantic_width: int = 0
+    #: Inference only (eval mode), with a semantic branch or pass (``semantic_scale`` < 1): at
+    #: these stages (3, 4) every Gaussian cell takes the mean of the stage-2 class logits over
+    #: its area instead of the coarser stage's own (their tokens are few: 10 x 8 at stage 3 in
+    #: a 160 x 120 pass). Costs the stage-2 attention of the pass in place of that stage's.
+    semantic_from_stage2: list[int] = field(default_factory=list)
     #: Inference only (eval mode): added to the class logits, one value per class (empty:
     #: nothing added). A class-balanced training (``loss.class_balance``) sets it to
     #: -log(w_c) of its class weights w: the weighted cross-entropy's optimum is the class
@@ -246,6 +251,8 @@ class Predictor(_SemanticPath):
             raise ConfigError(f"predictor.subdivide = {config.subdivide}: expected one of {SUBDIVISIONS} Gaussians per token side")
         if not 0.0 < config.semantic_scale <= 1.0:
             raise ConfigError(f"predictor.semantic_scale = {config.semantic_scale}: expected a factor in (0, 1] (1 = one pass)")
+        if any(st not in (3, 4) or st not in config.stages for st in config.semantic_from_stage2) or (config.semantic_from_stage2 and 2 not in config.stages):
+            raise ConfigError(f"predictor.semantic_from_stage2 = {config.semantic_from_stage2}: expected stages among 3, 4 of a model that predicts at stage 2 too (stages {config.stages})")
         if config.semantic_width < 0:
             raise ConfigError(f"predictor.semantic_width = {config.semantic_width}: expected a width in pixels, or 0 to use semantic_scale")
         if config.feature_dim % config.attn_heads:
@@ -311,10 +318,15 @@ class Predictor(_SemanticPath):
         T_world_camera = T_world_camera.to(rgb.dtype)
         sem = {}
         scale = self.semantic_factor(rgb.shape[3])
+        pooled = [s for s in stages if s in self.config.semantic_from_stage2 and not self.training]
+        sem_stages = sorted(set(s for s in stages if s not in pooled) | ({2} if pooled else set()))
         if self.sem_branch is not None:
-            sem = self.sem_branch(rgb, depth, K, stages, scale)
+            sem = self.sem_branch(rgb, depth, K, sem_stages, scale)
         elif scale < 1.0 and not self.training:
-            sem = self.semantic_pass(rgb, depth, K, stages, scale)
+            sem = self.semantic_pass(rgb, depth, K, sem_stages, scale)
+        if pooled and 2 in sem:
+            sem.update({s: pool_cell_logits(sem[2], stage_stride(s) // stage_stride(2), rgb.shape[2:], stage_stride(2) // self.config.subdivide)
+                        for s in pooled})
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
         out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s)) for s in stages}
@@ -420,6 +432,23 @@ class Predictor(_SemanticPath):
         finally:
             self.train(was_training)
         return batch.gaussians(0, frame.index)
+
+
+def pool_cell_logits(sem: torch.Tensor, factor: int, image_size: tuple[int, int], cell: int) -> torch.Tensor:
+    """Class logits of a finer cell grid averaged onto a grid ``factor`` times coarser.
+
+    sem: [B, h, w, C] on the padded grid of cells ``cell`` pixels wide, zero beyond the image
+    (``image_size`` = (H, W) unpadded); h and w divisible by ``factor``. Returns
+    [B, h / factor, w / factor, C]: each coarse cell's mean over its fine cells inside the image
+    (zero where it has none).
+    """
+    assert sem.ndim == 4 and sem.shape[1] % factor == 0 and sem.shape[2] % factor == 0, (sem.shape, factor)
+    B, h, w, C = sem.shape
+    inside = torch.zeros(1, 1, h, w, dtype=sem.dtype, device=sem.device)
+    inside[..., : math.ceil(image_size[0] / cell), : math.ceil(image_size[1] / cell)] = 1.0
+    total = F.avg_pool2d(sem.permute(0, 3, 1, 2) * inside, factor)
+    share = F.avg_pool2d(inside, factor)
+    return (total / share.clamp_min(1e-6) * (share > 0)).permute(0, 2, 3, 1)
 
 
 def suppress_rare_classes(sem: torch.Tensor, valid: torch.Tensor, fraction: float) -> torch.Tensor:

@@ -14,7 +14,7 @@ from gs4.errors import CheckpointError, ConfigError, DataError
 from gs4.models import BaselinePredictor, Predictor, PredictorConfig, load_predictor
 from gs4.models.attention2d import LocalAttention2d
 from gs4.models.backbone import BackboneConfig, RGBDBackbone, simplify_for_inference_, wheel_weights_path
-from gs4.models.predictor import frame_tensors, predictor_state, start_from_checkpoint, suppress_rare_classes
+from gs4.models.predictor import frame_tensors, pool_cell_logits, predictor_state, start_from_checkpoint, suppress_rare_classes
 from gs4.train.common import save_checkpoint
 
 
@@ -280,6 +280,43 @@ def test_min_class_fraction_applies_at_inference_only(model):
             Predictor(replace(PredictorConfig(), min_class_fraction=bad))
 
 
+def test_pool_cell_logits_averages_inside_the_image():
+    """Each coarse cell is the mean of its fine cells inside the image; padding cells do not dilute it."""
+    B, h, w, C = 1, 4, 6, 2
+    sem = torch.arange(B * h * w * C, dtype=torch.float32).reshape(B, h, w, C)
+    out = pool_cell_logits(sem, 2, image_size=(16, 20), cell=4)  # 4 x 5 fine cells inside, the 6th column is padding
+    assert out.shape == (1, 2, 3, 2)
+    torch.testing.assert_close(out[0, 0, 0], sem[0, :2, :2].reshape(-1, C).mean(0))
+    torch.testing.assert_close(out[0, 1, 2], sem[0, 2:, 4:5].reshape(-1, C).mean(0))  # only column 4 is inside
+    torch.testing.assert_close(pool_cell_logits(sem, 2, (8, 8), 4)[0, 1, 2], torch.zeros(C))  # no fine cell inside
+
+
+def test_semantic_from_stage2_pools_the_stage2_logits(model):
+    """semantic_from_stage2 = [3]: at stage 3 the class logits are the stage-2 ones pooled 2 x 2
+    (before the rare-class filter), the geometry is the stage's own; stage 4 and training are
+    untouched; other values are errors."""
+    f = _frame(w=96, h=64, hole=False)
+    tm = copy.deepcopy(model)
+    tm.config = replace(tm.config, semantic_scale=0.5, semantic_from_stage2=[3], min_class_fraction=0.0)
+    ref = copy.deepcopy(tm)
+    ref.config = replace(ref.config, semantic_from_stage2=[])
+    s2 = ref.predict(f, stage=2)
+    s3, s3_own = tm.predict(f, stage=3), ref.predict(f, stage=3)
+    g = model.config.subdivide
+    grid2 = s2.sem_logits.reshape(64 // (8 // g), 96 // (8 // g), -1)  # the frame is divisible: every cell is valid
+    expect = torch.nn.functional.avg_pool2d(grid2.permute(2, 0, 1)[None], 2)[0].permute(1, 2, 0).reshape(-1, grid2.shape[-1])
+    torch.testing.assert_close(s3.sem_logits, expect)
+    assert not torch.allclose(s3.sem_logits, s3_own.sem_logits)
+    torch.testing.assert_close(s3.means, s3_own.means, rtol=0, atol=0)
+    torch.testing.assert_close(tm.predict(f, stage=4).sem_logits, ref.predict(f, stage=4).sem_logits, rtol=0, atol=0)
+    x = _tensors(f)
+    torch.testing.assert_close(tm.train().forward_tensors(*x, stage=3).sem_logits, ref.train().forward_tensors(*x, stage=3).sem_logits,
+                               rtol=0, atol=0)
+    for bad in ([2], [5], [3, 7]):
+        with pytest.raises(ConfigError, match="semantic_from_stage2"):
+            Predictor(replace(PredictorConfig(), semantic_from_stage2=bad))
+
+
 def test_semantic_branch_starts_as_the_semantic_pass_and_leaves_geometry_alone(tmp_path, model):
     """A semantic branch grown from a checkpoint gives that model's semantic-pass logits; its own
     weights then move the class logits only, in train mode too; the branch round-trips."""
@@ -494,6 +531,7 @@ def test_shipped_checkpoint_is_the_dense_model_with_a_semantic_branch():
 
     shipped = load_predictor(fuse=False)
     assert shipped.config.subdivide == 2 and shipped.config.backbone.depth_geometry and shipped.config.semantic_branch
+    assert shipped.config.min_class_fraction == 0.01 and shipped.config.semantic_from_stage2 == [3]  # inference settings (session 12)
     dense = load_predictor(DEFAULT_CHECKPOINT.with_name("predictor_dense.pt"), fuse=False)
     assert not dense.config.semantic_branch
     main = {k: v for k, v in shipped.state_dict().items() if not k.startswith("sem_branch.")}
