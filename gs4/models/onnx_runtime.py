@@ -147,7 +147,7 @@ class OnnxBackbone:
         self.cache_hits = 0
 
     def __deepcopy__(self, memo) -> "OnnxBackbone":
-        return OnnxBackbone(self.threads, self.fallback)  # a copy exports its own weights at its first call
+        return OnnxBackbone(self.threads, self.fallback)  # a copy builds its own session at its first call
 
     def __getstate__(self) -> dict:
         return {"threads": self.threads, "fallback": self.fallback}
