@@ -4,9 +4,10 @@ device: cpu
 num_threads: 2
 stage: 2
 mapper: gs4
-# The Gaussian Refinement Network is off by default: with the shipped checkpoints it lowered
-# PSNR over prediction only on 60-frame sequences (validation scene synthetic seed 900010:
-# 27.26 -> 26.57 dB; benchmarks/mapping.py). Turn it on with --refine or refine: true.
+# The Gaussian Refinement Network is off by default: the shipped refiner (session 12) raises
+# PSNR on the three 60-frame validation sequences (+0.35 / +0.37 / +0.04 dB) but lowers it on
+# the held-out ones (synthetic 1000000: -0.17 dB, ICL: -0.67 dB; benchmarks/mapping.py,
+# docs/training/refiner.md). Turn it on with --refine or refine: true.
 refine: false
 prune: true
 semantics: true
