@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from gs4.camera import project_points
 from gs4.data.classes import UNLABELLED
 from gs4.data.frame import SceneGeometry
 from gs4.metrics._checks import MetricInputError
@@ -99,13 +100,9 @@ def observed_samples(points, views, *, depth_tolerance: float = 0.05, relative_t
             )
         if not (np.isfinite(K).all() and np.isfinite(T).all()):
             raise MetricInputError(f"observed_samples: view {n} has non-finite intrinsics or pose")
-        R, t = T[:3, :3], T[:3, 3]
-        cam = (p - t) @ R  # [S, 3] camera frame (R^T (x - t))
-        z = cam[:, 2]
+        uv, z = (t.numpy() for t in project_points(torch.from_numpy(p), torch.from_numpy(K), torch.from_numpy(T)))
         front = z > near
-        zs = np.where(front, z, 1.0)
-        u = np.floor(K[0, 0] * cam[:, 0] / zs + K[0, 2] + 0.5).astype(np.int64)
-        v = np.floor(K[1, 1] * cam[:, 1] / zs + K[1, 2] + 0.5).astype(np.int64)
+        u, v = (np.floor(np.where(front, c, -1.0) + 0.5).astype(np.int64) for c in (uv[:, 0], uv[:, 1]))  # nearest pixel
         h, w = depth.shape
         inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         d = np.zeros(p.shape[0])
