@@ -58,6 +58,28 @@ def test_untrained_model_equals_baseline(model):
         assert (g.refine_count == 0).all() and (g.frame_id == 7).all()
 
 
+def test_predict_runs_in_eval_mode_and_restores_training_mode():
+    """A model left in training mode predicts as in eval mode (BatchNorm's running statistics,
+    no dropout) and is back in training mode afterwards; one in eval mode stays there."""
+    torch.manual_seed(1)
+    m = Predictor(PredictorConfig()).eval()
+    for bn in (x for x in m.modules() if isinstance(x, torch.nn.BatchNorm2d)):
+        bn.running_mean.uniform_(-0.5, 0.5)  # batch statistics then differ from the running ones
+    f = _frame()
+    ref = m.predict(f, stage=2)
+    assert not m.training
+    m.train()
+    got = m.predict(f, stage=2)
+    assert m.training and all(x.training for x in m.modules())
+    torch.testing.assert_close(got.features, ref.features)
+    torch.testing.assert_close(got.sem_logits, ref.sem_logits)
+    with torch.no_grad():
+        m.train()
+        batch_stats = m.forward_tensors(*_tensors(f), 2)
+    # The untrained geometry head is zero (the baseline's means), so the modes show in the features.
+    assert not torch.allclose(batch_stats.gaussians(0, f.index).features, ref.features, atol=1e-3)  # the test can tell them apart
+
+
 def test_tokens_without_depth_are_dropped_and_counts(model):
     f = _frame(hole=True)
     for stage, stride in ((2, 8), (3, 16), (4, 32)):
