@@ -6,10 +6,15 @@ map at every ``--every``-th frame and prints PSNR, SSIM, depth L1, 2D mIoU and t
 Gaussian count for: prediction only, + refinement, + pruning; and the count after the
 sequence at stages 2, 3 and 4. ``timing`` measures one frame's mapping (prediction,
 covisibility, insertion, refinement, pruning) with a map of ``--map-size`` Gaussians.
+``oracle`` asks how far deletion alone can prune such a map: it maps the sequence (prediction
+only, or ``--refine``), ranks the Gaussians by their total blending weight (the sum over the
+pixels of every mapped frame of T_i * alpha_i, read off the rasteriser's colour gradient,
+evaluation views included) and deletes the lowest 10-40 % without changing the rest.
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/mapping.py ablation \
         --data synthetic:seed=1000000,frames=60 --data ../shared/data/icl_livingroom1_micro
     OMP_WAIT_POLICY=PASSIVE python benchmarks/mapping.py timing --map-size 100000
+    OMP_WAIT_POLICY=PASSIVE python benchmarks/mapping.py oracle --data synthetic:seed=1000000,frames=60
 
 Figures depend on the machine's load: 2 threads on a shared 2-core box read high.
 """
@@ -192,9 +197,52 @@ def cmd_timing(args: argparse.Namespace, predictor: Predictor, refiner: Gaussian
     return {"median": med, "frames": rows, "map_size": len(gmap), "real_map": real}
 
 
+def blend_weights(g: Gaussians, seq: list[Frame], poses: dict[int, np.ndarray]) -> torch.Tensor:
+    """Each Gaussian's blending weight summed over every pixel of every posed frame [N]: the
+    gradient of the summed rendered colour with respect to its colour (d sum(C) / d c_i =
+    sum over pixels of T_i alpha_i, the same for each channel)."""
+    total = torch.zeros(len(g))
+    for i in sorted(poses):
+        frame = seq[i]
+        T = torch.as_tensor(poses[i], dtype=torch.float32)
+        K = intrinsics_pixel_centre_to_corner(torch.as_tensor(frame.K, dtype=torch.float32))
+        colors = g.colors.detach().clone().requires_grad_(True)
+        out, _, _ = rasterize(g.means, g.quats, g.scales, g.opacities, colors, invert_se3(T)[None], K[None], frame.width, frame.height)
+        out.sum().backward()
+        total += colors.grad.mean(dim=1)
+    return total
+
+
+def cmd_oracle(args: argparse.Namespace, predictor: Predictor, refiner: GaussianRefinementNetwork) -> dict:
+    results = {}
+    for spec in args.data:
+        seq = open_sequence(spec, width=args.width, height=args.height)
+        n = min(args.frames or len(seq), len(seq))
+        seq, poses = load_frames(seq, n)
+        gmap, _ = run_mapping(seq, predictor, refiner, poses, stage=args.stage, refine=args.refine, prune=False, config=MapperConfig())
+        g = gmap.view()
+        weight = blend_weights(g, seq, poses)
+        order = torch.argsort(weight)
+        base = evaluate(g, seq, poses, args.every)
+        what = "prediction + refinement" if args.refine else "prediction only"
+        print(f"\n## {spec} ({n} frames, {args.width}x{args.height}, stage {args.stage}, {what}, {len(g)} Gaussians)")
+        print("| deleted (least blending weight) | Gaussians | PSNR | change | depth L1 (cm) |")
+        print("| --- | --- | --- | --- | --- |")
+        print(f"| 0 % | {len(g)} | {base['psnr']:.2f} | - | {base['depth_l1_cm']:.2f} |")
+        rows = {"0": base}
+        for frac in (0.1, 0.2, 0.3, 0.4):
+            keep = torch.ones(len(g), dtype=torch.bool)
+            keep[order[: int(frac * len(g))]] = False
+            m = evaluate(g.select(keep), seq, poses, args.every)
+            rows[str(frac)] = m
+            print(f"| {100 * frac:.0f} % | {int(keep.sum())} | {m['psnr']:.2f} | {m['psnr'] - base['psnr']:+.2f} | {m['depth_l1_cm']:.2f} |", flush=True)
+        results[spec] = rows
+    return results
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("mode", choices=("ablation", "timing"))
+    p.add_argument("mode", choices=("ablation", "timing", "oracle"))
     p.add_argument("--data", action="append", help="dataset path or synthetic spec (repeatable)")
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
@@ -202,6 +250,7 @@ def main() -> None:
     p.add_argument("--stage", type=int, default=2, choices=(2, 3, 4))
     p.add_argument("--every", type=int, default=5)
     p.add_argument("--stages", action="store_true", help="also count Gaussians at stages 2, 3, 4")
+    p.add_argument("--refine", action="store_true", help="oracle: map with refinement (default: prediction only)")
     p.add_argument("--predictor", default=None, help="predictor checkpoint (default: the shipped one)")
     p.add_argument("--refiner", default=None, help="refiner checkpoint (default: the shipped one)")
     p.add_argument("--map-size", type=int, default=100_000)
@@ -215,7 +264,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     predictor = load_predictor(args.predictor)
     refiner = load_refiner(args.refiner, feature_dim=predictor.feature_dim)
-    result = cmd_ablation(args, predictor, refiner) if args.mode == "ablation" else cmd_timing(args, predictor, refiner)
+    result = {"ablation": cmd_ablation, "timing": cmd_timing, "oracle": cmd_oracle}[args.mode](args, predictor, refiner)
     if args.json:
         args.json.write_text(json.dumps(result, indent=1, default=float))
 

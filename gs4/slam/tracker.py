@@ -152,6 +152,11 @@ class TrackerConfig:
     #: After a keyframe closed a loop, this many following keyframes try no loop candidates
     #: (the region is already tied to the graph; their local edges are still tried).
     loop_cooldown_keyframes: int = 0
+    #: Skip a loop candidate that already has an edge to one of the new keyframe's last
+    #: ``loop_skip_linked`` predecessors (their odometry chain ties the new keyframe to it):
+    #: a camera that lingers near old keyframes otherwise re-registers the same pairs at
+    #: every keyframe. The next best unlinked candidates are tried instead. 0 turns it off.
+    loop_skip_linked: int = 0
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
     edge_min_overlap: float = 0.3
@@ -310,7 +315,7 @@ def _validate_config(config: TrackerConfig) -> None:
         v = getattr(config, name)
         if v not in (1, 2, 4):
             raise ConfigError(f"tracker.{name}: must be 1, 2 or 4 (register every n-th pixel), got {v!r}")
-    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "loop_cooldown_keyframes", "pose_graph_min_keyframes",
+    for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "loop_cooldown_keyframes", "loop_skip_linked", "pose_graph_min_keyframes",
                  "relocalise_candidates", "orb_features", "pnp_min_inliers"):
         v = getattr(config, name)
         if v < 0:
@@ -1012,6 +1017,10 @@ class Open3DTracker(Tracker):
             (loop if new_pos - p >= cfg.loop_min_keyframe_gap else local).append((score, p))
         local.sort()
         loop.sort()
+        if cfg.loop_skip_linked > 0:
+            recent = set(range(max(0, new_pos - cfg.loop_skip_linked), new_pos))
+            linked = {e.target for e in self._edges if e.source in recent} | {e.source for e in self._edges if e.target in recent}
+            loop = [(score, p) for score, p in loop if p not in linked]
         n_loop = 0 if new_pos - self._last_loop_keyframe <= cfg.loop_cooldown_keyframes else cfg.loop_max_candidates
         return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop[:n_loop]]
 
