@@ -152,11 +152,14 @@ class TrackerConfig:
     #: After a keyframe closed a loop, this many following keyframes try no loop candidates
     #: (the region is already tied to the graph; their local edges are still tried).
     loop_cooldown_keyframes: int = 0
-    #: Skip a loop candidate that already has an edge to one of the new keyframe's last
-    #: ``loop_skip_linked`` predecessors (their odometry chain ties the new keyframe to it):
-    #: a camera that lingers near old keyframes otherwise re-registers the same pairs at
-    #: every keyframe. The next best unlinked candidates are tried instead. 0 turns it off.
-    loop_skip_linked: int = 0
+    #: Drop a loop candidate (one of the ``loop_max_candidates`` best) that already has an
+    #: edge to one of the new keyframe's last ``loop_skip_linked`` predecessor keyframes:
+    #: their odometry chain already ties the new keyframe to it, and a camera lingering near
+    #: old keyframes would otherwise re-register the same pairs (forward and backward) at
+    #: every keyframe. Dropped candidates are not replaced. 0 turns it off. Training seeds
+    #: 20-27, 240 frames: 0 / 1 / 3 gave mean ATE 2.48 / 2.51 / 2.50 cm (median 0.63 /
+    #: 0.64 / 0.63) at 60.6 / 50.3 / 45.3 ms per frame (README, "Tracking").
+    loop_skip_linked: int = 3
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
     edge_min_overlap: float = 0.3
@@ -1017,12 +1020,13 @@ class Open3DTracker(Tracker):
             (loop if new_pos - p >= cfg.loop_min_keyframe_gap else local).append((score, p))
         local.sort()
         loop.sort()
+        n_loop = 0 if new_pos - self._last_loop_keyframe <= cfg.loop_cooldown_keyframes else cfg.loop_max_candidates
+        loop = loop[:n_loop]
         if cfg.loop_skip_linked > 0:
             recent = set(range(max(0, new_pos - cfg.loop_skip_linked), new_pos))
             linked = {e.target for e in self._edges if e.source in recent} | {e.source for e in self._edges if e.target in recent}
             loop = [(score, p) for score, p in loop if p not in linked]
-        n_loop = 0 if new_pos - self._last_loop_keyframe <= cfg.loop_cooldown_keyframes else cfg.loop_max_candidates
-        return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop[:n_loop]]
+        return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop]
 
     def _optimise_pose_graph(self, i: int) -> str:
         """Solve the keyframe pose graph and apply it when it converged; returns a message."""

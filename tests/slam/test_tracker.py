@@ -89,6 +89,30 @@ def test_revisit_closes_a_loop_and_reports_corrections(icl_frames):
     assert 100 * ate_rmse(est, np.stack([ref[i] for i in sorted(traj)])) < 3.0
 
 
+def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_frames):
+    """With loop_skip_linked = 3 no loop edge joins a keyframe to a keyframe that one of its 3
+    predecessors already had an edge with (when the edge was added); with 0 such edges exist on
+    the revisit walk. Both close the loop and stay accurate."""
+    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    cfg = TrackerConfig()
+    assert cfg.loop_skip_linked == 3
+    redundant = {}
+    for skip in (0, 3):
+        tracker = make_tracker(dataclasses.replace(cfg, loop_skip_linked=skip))
+        results = [tracker.track(f) for f in walk]
+        assert all(r.ok for r in results)
+        assert any(new >= len(icl_frames) > old for r in results for new, old in r.loop_closures)
+        assert _ate_cm(tracker, walk) < 3.0
+        count = 0
+        for k, e in enumerate(tracker._edges):
+            if e.source - e.target < cfg.loop_min_keyframe_gap:
+                continue
+            recent = set(range(e.source - 3, e.source))
+            count += any({a.source, a.target} & recent and e.target in (a.source, a.target) for a in tracker._edges[:k])
+        redundant[skip] = count
+    assert redundant[3] == 0 and redundant[0] > 0, redundant
+
+
 def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_frames):
     """A candidate edge is kept only when registering back from its inverse lands on it."""
     tracker = make_tracker(TrackerConfig())
