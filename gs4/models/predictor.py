@@ -424,8 +424,8 @@ class Predictor(_SemanticPath):
         The pose is ``T_world_camera`` if given, else ``frame.T_world_camera``, else the
         identity. Raises DataError for a frame without valid depth.
         """
-        # Switching modes walks every submodule (~12 ms at 320x240, a sixth of a predict
-        # call): only a model left in training mode is switched, and back.
+        # Switching modes walks every submodule (440 in the shipped model: 7-12 ms for the
+        # pair, a sixth of a predict call): only a model left in training mode is switched.
         was_training = self.training
         if was_training:
             self.eval()
