@@ -1022,9 +1022,14 @@ class Open3DTracker(Tracker):
         loop.sort()
         n_loop = 0 if new_pos - self._last_loop_keyframe <= cfg.loop_cooldown_keyframes else cfg.loop_max_candidates
         loop = loop[:n_loop]
-        if cfg.loop_skip_linked > 0:
-            recent = set(range(max(0, new_pos - cfg.loop_skip_linked), new_pos))
-            linked = {e.target for e in self._edges if e.source in recent} | {e.source for e in self._edges if e.target in recent}
+        if cfg.loop_skip_linked > 0 and loop:
+            first_recent = new_pos - cfg.loop_skip_linked  # keyframes first_recent .. new_pos - 1
+            linked = set()
+            for e in self._edges:
+                if first_recent <= e.source < new_pos:
+                    linked.add(e.target)
+                if first_recent <= e.target < new_pos:
+                    linked.add(e.source)
             loop = [(score, p) for score, p in loop if p not in linked]
         return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop]
 
