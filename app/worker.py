@@ -503,6 +503,11 @@ class SLAMWorker:
         if finished:
             self._playing = False
             self._pending_steps = 0
+            moved = system.finish()  # the last keyframe's loop-closure search, if it still runs
+            if len(moved):
+                self._dirty_chunks.update(self._index.chunks_of(moved).tolist())
+                self._poses_dirty = True
+                self._publish(force=True)
         activity = "finished" if finished else ("playing" if self._playing else ("stepping" if self._pending_steps else "paused"))
         self._set_state(
             fps=fps, frames_stepped=st.frames_stepped + 1, busy_seconds=st.busy_seconds + (t1 - t0),

@@ -103,6 +103,9 @@ def run_tracker(frames: list, cfg: TrackerConfig) -> tuple[dict, list[float], di
         r = tracker.track(f)
         times.append(r.timings.get("total", 0.0))
         failed += not r.ok
+    t0 = time.perf_counter()
+    tracker.finish()  # the last keyframe's edge search, when it runs in the background
+    times[-1] += time.perf_counter() - t0
     info = {"keyframes": len(tracker.keyframe_indices), "failed": failed}
     if hasattr(tracker, "loop_closures"):
         info["loops"] = len(tracker.loop_closures)
@@ -124,6 +127,9 @@ def run_system(frames: list, cfg: TrackerConfig, iterations: int, predictor: str
     for f in frames:
         r = system.step(f)
         times.append(r.timings.get("tracking", 0.0))
+    t0 = time.perf_counter()
+    system.finish()
+    times[-1] += time.perf_counter() - t0
     info = {"keyframes": len(system.keyframe_indices), "gaussians": system.num_gaussians, "opt_s": round(system.seconds["optimisation"], 1)}
     return system.trajectory(), times, info
 

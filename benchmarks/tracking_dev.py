@@ -80,6 +80,7 @@ def main() -> int:
             ms = []
             for f in frames:
                 ms.append(1000.0 * tracker.track(f).timings.get("total", 0.0))
+            tracker.finish()
             ate = bench.ate_cm(tracker.trajectory(), frames)
             results[name].append(ate)
             times[name].append(float(np.mean(ms)))

@@ -255,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
         stop_error = f"interrupted after {len(processed)} frames"
     finally:
         bar.close()
+    if processed:
+        system.finish()  # the last keyframe's loop-closure search, if it still runs
     wall = time.perf_counter() - t_start
     rss["end"] = _rss_mb()
 

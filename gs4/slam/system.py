@@ -312,6 +312,25 @@ class SLAMSystem:
             eval=ev,
         )
 
+    def finish(self) -> np.ndarray:
+        """End of the sequence: the tracker completes what is still pending (the open3d
+        tracker's edge search for its last keyframe, and the pose-graph solve that calls
+        for), and Gaussians follow the keyframes it corrected. Returns the creating-frame ids
+        of the Gaussians that moved [T] int64 (what a viewer must re-send)."""
+        t0 = time.perf_counter()
+        move = self.config.optimiser.move_gaussians_with_poses and len(self.map) > 0
+        before = self.tracker.trajectory() if move else {}
+        corrections = self.tracker.finish()
+        moved = np.zeros(0, np.int64)
+        if corrections and move:
+            from gs4.slam.optimiser import apply_pose_corrections
+
+            after = self.tracker.trajectory()
+            if apply_pose_corrections(self.map, before, after):
+                moved = np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64)
+        self.seconds["tracking"] += time.perf_counter() - t0
+        return moved
+
     # -- optimisation -----------------------------------------------------------------
     def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int) -> OptimiseReport:
         """Top-k frames by pose change (or the latest keyframes) plus ``current``; poses fed back."""

@@ -18,7 +18,10 @@ The SLAM system calls :meth:`Tracker.track` once per frame, in order. Two tracke
   keyframes (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``) is solved
   after every accepted loop closure and, once there are more than
   ``pose_graph_min_keyframes`` keyframes, after every new keyframe. Non-keyframes store
-  their pose relative to their keyframe, so they follow it when it is corrected.
+  their pose relative to their keyframe, so they follow it when it is corrected. A new
+  keyframe's registrations to earlier keyframes may run in a background thread
+  (``edge_search``); the next frame then adds their edges after its own odometry, and
+  :meth:`Tracker.finish` adds the last keyframe's at the end of a sequence.
   A registration passes when enough pixels are inliers, counted over all pixels or over
   the pixels with usable depth (so a view of a far wall, most of it beyond
   ``depth_max``, is not lost for what the sensor could not see). **Relocalisation**: a
@@ -47,7 +50,10 @@ from __future__ import annotations
 
 import abc
 import math
+import os
+import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -160,6 +166,19 @@ class TrackerConfig:
     #: 20-27, 240 frames: 0 / 1 / 3 gave mean ATE 2.48 / 2.51 / 2.50 cm (median 0.63 /
     #: 0.64 / 0.63) at 60.6 / 50.3 / 45.3 ms per frame (README, "Tracking").
     loop_skip_linked: int = 3
+    #: Where each new keyframe's registrations to earlier keyframes run (the nearby and
+    #: loop-closure candidates with their checks, ~40 % of the tracker's work with loop
+    #: closure on ICL). ``background``: in a thread, as SLAM back-ends do, instead of inside
+    #: that frame's ``track`` call; the next ``track`` call waits for them after its own
+    #: odometry, then adds their edges and solves the pose graph, so the result does not
+    #: depend on timing (the same edges as ``inline``, entering the graph one frame later;
+    #: :meth:`Tracker.finish` adds the last keyframe's). In the SLAM system the search then
+    #: overlaps the frame's prediction and mapping. ``inline``: inside ``track``. ``auto``:
+    #: ``background`` when the process may use at least ``num_threads`` + torch's thread
+    #: count cores, else ``inline``: on 2 cores the thread cut ICL's in-system tracking time
+    #: from 43 to 30 ms per frame (p95 152 -> 42 ms) but made the whole run 7-13 % slower,
+    #: its Open3D threads competing with torch's (README, "Tracking").
+    edge_search: Literal["auto", "background", "inline"] = "auto"
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
     edge_min_overlap: float = 0.3
@@ -271,6 +290,19 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
     return (np.clip(g, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
+def _use_background_search(config: TrackerConfig) -> bool:
+    """Whether the edge search runs in a thread (``edge_search``; ``auto``: when there are cores to spare)."""
+    if config.edge_search != "auto":
+        return config.edge_search == "background"
+    import torch
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return cores >= int(config.num_threads) + torch.get_num_threads()
+
+
 def _validate_config(config: TrackerConfig) -> None:
     positive = [
         "depth_max",
@@ -349,6 +381,12 @@ class Tracker(abc.ABC):
     def keyframe_indices(self) -> list[int]:
         """Frame indices of the keyframes, oldest first."""
 
+    def finish(self) -> dict[int, np.ndarray]:
+        """Complete work still pending at the end of a sequence (the open3d tracker's
+        background edge search for its last keyframe, and the pose-graph solve it calls for)
+        and return the keyframes it corrected (frame index -> ``T_world_camera`` [4, 4])."""
+        return {}
+
     def _validate_refined(self, T_world_cameras: dict[int, np.ndarray], known: set[int]) -> dict[int, np.ndarray]:
         checked = {}
         for index, T in T_world_cameras.items():
@@ -416,6 +454,9 @@ class GroundTruthTracker(Tracker):
 # ---------------------------------------------------------------------------------------
 
 
+_VIEW_CACHE_LOCK = threading.Lock()
+
+
 @dataclass
 class _View:
     """One frame as the tracker keeps it (the latest good frame and every keyframe).
@@ -455,8 +496,9 @@ class _View:
             rgb = self.rgb if scale == 1 else self.rgb[::scale, ::scale]
             color = o3tg.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) * np.float32(1.0 / 255.0)))
         out = (o3tg.RGBDImage(color, depth), depth)
-        if self.hot:
-            self._o3d[scale] = out
+        with _VIEW_CACHE_LOCK:  # the background edge search reads views too
+            if self.hot:
+                self._o3d[scale] = out
         return out
 
     @property
@@ -469,8 +511,9 @@ class _View:
 
     def cool(self) -> None:
         """No longer in every frame's use: drop the cached Open3D images."""
-        self.hot = False
-        self._o3d = {}
+        with _VIEW_CACHE_LOCK:
+            self.hot = False
+            self._o3d = {}
 
 
 @dataclass
@@ -516,6 +559,24 @@ class _Registration:
     why: str
 
 
+#: One candidate of a keyframe's edge search: (keyframe position, its view, its
+#: T_world_camera [4, 4], the keyframe path length to it in metres, whether it is a loop candidate).
+_Candidate = tuple[int, "_View", np.ndarray, float, bool]
+#: An accepted edge of that search: (candidate position, T_candidate_new [4, 4], information [6, 6], is a loop closure).
+_Accepted = tuple[int, np.ndarray, np.ndarray, bool]
+
+
+@dataclass
+class _EdgeSearch:
+    """A new keyframe's registrations to earlier keyframes: done, or running in the background."""
+
+    keyframe: int  # position of the new keyframe
+    frame_index: int
+    #: ([accepted edges], seconds it took), the background thread's future of that, or
+    #: None when there were no candidates.
+    result: "Future | tuple[list[_Accepted], float] | None"
+
+
 class Open3DTracker(Tracker):
     """Frame-to-keyframe RGB-D odometry with keyframe edges, loop closure and a pose graph."""
 
@@ -544,6 +605,10 @@ class Open3DTracker(Tracker):
 
     def reset(self) -> None:
         """Forget everything (a new sequence)."""
+        pending = getattr(self, "_pending", None)
+        if pending is not None and isinstance(pending.result, Future):
+            pending.result.exception()  # let a running search end before its views are dropped
+        self._pending: _EdgeSearch | None = None
         self._keyframes: list[_Keyframe] = []
         self._edges: list[_Edge] = []
         self._records: dict[int, _Record] = {}
@@ -558,6 +623,9 @@ class Open3DTracker(Tracker):
         self._loop_closures: list[tuple[int, int]] = []
         self._last_loop_keyframe = -(10**9)  # keyframe position of the last loop closure
         self._num_pose_graph_solves = 0
+        if not hasattr(self, "_executor"):
+            self._executor: ThreadPoolExecutor | None = None  # started on the first background search
+            self._background = _use_background_search(self.config)
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -587,6 +655,13 @@ class Open3DTracker(Tracker):
             if i not in kf_pos:
                 rec = self._records[i]
                 rec.T_keyframe_camera = np.linalg.inv(self._keyframes[rec.keyframe].T_world_camera) @ T
+
+    def finish(self) -> dict[int, np.ndarray]:
+        if self._pending is None:
+            return {}
+        before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
+        self._collect(self._last_good if self._last_good is not None else -1, {})
+        return self._corrections_since(before)[0]
 
     def track(self, frame: Frame) -> TrackResult:
         t_start = time.perf_counter()
@@ -633,6 +708,10 @@ class Open3DTracker(Tracker):
         messages: list[str] = []
         loops: list[tuple[int, int]] = []
         before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
+        # The previous keyframe's edge search (in the background during this odometry).
+        msgs, lp = self._collect(i, timings)
+        messages.extend(msgs)
+        loops.extend(lp)
         promoted = recovered = False
         if not reg.ok and self._lost_streak == 0 and self._last_good != kf.frame_index:
             # Lost the keyframe: fall back to the previous frame and make it the keyframe.
@@ -790,12 +869,12 @@ class Open3DTracker(Tracker):
         """Frame tracking: registration at ``track_scale``, then the full-resolution refinement."""
         return self._register_refined(source, target, T_init, self._criteria, self.config.track_scale, self._track_refine_criteria)
 
-    def _consistent_backwards(self, view: _View, cand: _Keyframe, T_cand_view: np.ndarray) -> bool:
+    def _consistent_backwards(self, view: _View, cand: _View, T_cand_view: np.ndarray) -> bool:
         """Whether registering ``cand`` back onto ``view`` (from inv(T_cand_view) [4, 4]) lands on the same pose."""
         cfg = self.config
         if cfg.edge_max_fb_error_m <= 0 and cfg.edge_max_fb_error_deg <= 0:
             return True
-        back = self._register(cand.view, view, np.linalg.inv(T_cand_view), self._kf_criteria, cfg.keyframe_scale)
+        back = self._register(cand, view, np.linalg.inv(T_cand_view), self._kf_criteria, cfg.keyframe_scale)
         if not back.ok:
             return False
         dt, dr = pose_change(np.eye(4), back.T_target_source @ T_cand_view)
@@ -851,36 +930,84 @@ class Open3DTracker(Tracker):
         self._edges.append(_Edge(new_pos, prev_pos, T_prev_new, info, False))
         timings["keyframe"] = timings.get("keyframe", 0.0) + time.perf_counter() - t0
 
+        # The previous keyframe's search first: this one's candidates depend on its edges.
+        msgs, loops = self._collect(i, timings)
+        messages.extend(msgs)
+        candidates = [
+            (p, self._keyframes[p].view, self._keyframes[p].T_world_camera, self._keyframes[p].path_length, new_pos - p >= cfg.loop_min_keyframe_gap)
+            for p in self._candidates(new_pos, prev_pos)
+        ]
+        if candidates and self._background:
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gs4-edge-search")
+            result = self._executor.submit(self._search_edges, view, T_world_new, path, candidates)
+            self._pending = _EdgeSearch(new_pos, i, result)
+        else:
+            self._pending = _EdgeSearch(new_pos, i, self._search_edges(view, T_world_new, path, candidates) if candidates else None)
+            msgs, lp = self._collect(i, timings)
+            messages.extend(msgs)
+            loops.extend(lp)
+        return messages, loops
+
+    def _search_edges(self, view: _View, T_world_new: np.ndarray, path: float, candidates: list[_Candidate]) -> tuple[list[_Accepted], float]:
+        """Register a new keyframe (its view, T_world_camera [4, 4], keyframe path length in
+        metres) to candidate keyframes; the edges that pass every test, and the seconds taken.
+
+        Runs in the background thread: it reads only its arguments and the tracker's fixed
+        settings, and changes no tracker state.
+        """
         t0 = time.perf_counter()
-        loops = []
-        for cand_pos in self._candidates(new_pos, prev_pos):
-            cand = self._keyframes[cand_pos]
-            T_init = np.linalg.inv(cand.T_world_camera) @ T_world_new
-            reg = self._register_refined(view, cand.view, T_init, self._kf_criteria, cfg.keyframe_scale, self._refine_criteria)
+        cfg = self.config
+        accepted: list[_Accepted] = []
+        for cand_pos, cand_view, T_world_cand, cand_path, is_loop in candidates:
+            T_init = np.linalg.inv(T_world_cand) @ T_world_new
+            reg = self._register_refined(view, cand_view, T_init, self._kf_criteria, cfg.keyframe_scale, self._refine_criteria)
             if not reg.ok:
                 continue
             ddt, ddr = pose_change(T_init, reg.T_target_source)
-            travelled = path - cand.path_length
+            travelled = path - cand_path
             if ddt > cfg.loop_max_correction_m + cfg.loop_correction_per_m * travelled:
                 continue
             if ddr > cfg.loop_max_correction_deg + cfg.loop_correction_deg_per_m * travelled:
                 continue
-            cinfo = self._information(depth_img, cand.depth, reg.T_target_source)
+            cinfo = self._information(view.depth, cand_view.depth, reg.T_target_source)
             if self._overlap(cinfo) < cfg.edge_min_overlap:
                 continue
-            is_loop = new_pos - cand_pos >= cfg.loop_min_keyframe_gap
-            if is_loop and not self._consistent_backwards(view, cand, reg.T_target_source):
+            if is_loop and not self._consistent_backwards(view, cand_view, reg.T_target_source):
                 continue
-            self._edges.append(_Edge(new_pos, cand_pos, reg.T_target_source, cinfo, True))
-            if is_loop:
-                loops.append((i, cand.frame_index))
-        self._loop_closures.extend(loops)
-        if loops:
-            self._last_loop_keyframe = new_pos
-        timings["loop_closure"] = timings.get("loop_closure", 0.0) + time.perf_counter() - t0
-        if loops:
-            messages.append("loop closure with keyframe(s) " + ", ".join(str(b) for _, b in loops))
+            accepted.append((cand_pos, reg.T_target_source, cinfo, is_loop))
+        return accepted, time.perf_counter() - t0
 
+    def _collect(self, i: int, timings: dict) -> tuple[list[str], list[tuple[int, int]]]:
+        """Add the pending edge search's accepted edges to the pose graph (waiting for the
+        background thread when it still runs) and solve the graph when that is due: after a
+        loop closure, or after every keyframe beyond ``pose_graph_min_keyframes``. ``i`` is the
+        frame being tracked (for messages). Returns messages and the loop closures added."""
+        job = self._pending
+        if job is None:
+            return [], []
+        self._pending = None
+        cfg = self.config
+        if isinstance(job.result, Future):
+            t0 = time.perf_counter()
+            accepted, seconds = job.result.result()
+            timings["loop_closure_wait"] = timings.get("loop_closure_wait", 0.0) + time.perf_counter() - t0
+            timings["loop_closure_background"] = timings.get("loop_closure_background", 0.0) + seconds
+        elif job.result is not None:
+            accepted, seconds = job.result
+            timings["loop_closure"] = timings.get("loop_closure", 0.0) + seconds
+        else:  # no candidates
+            accepted = []
+        loops = []
+        for cand_pos, T, info, is_loop in accepted:
+            self._edges.append(_Edge(job.keyframe, cand_pos, T, info, True))
+            if is_loop:
+                loops.append((job.frame_index, self._keyframes[cand_pos].frame_index))
+        self._loop_closures.extend(loops)
+        messages = []
+        if loops:
+            self._last_loop_keyframe = job.keyframe
+            messages.append(f"keyframe {job.keyframe} (frame {job.frame_index}): loop closure with keyframe(s) " + ", ".join(str(b) for _, b in loops))
         if loops or len(self._keyframes) > cfg.pose_graph_min_keyframes:
             t0 = time.perf_counter()
             messages.append(self._optimise_pose_graph(i))

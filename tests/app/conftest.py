@@ -102,6 +102,7 @@ class FakeSystem:
         self.stage = 2
         self.steps = 0
         self.optimise_calls: list[int] = []
+        self.finish_calls = 0
         self.reset()
 
     def reset(self) -> None:
@@ -149,6 +150,14 @@ class FakeSystem:
 
     def trajectory(self) -> dict[int, np.ndarray]:
         return dict(self._traj)
+
+    def finish(self) -> np.ndarray:
+        """As a late loop closure would: frame 0 moves, and its Gaussians with it."""
+        self.finish_calls += 1
+        self._map["means"][self._frame_id == 0] += 0.01
+        self._traj[0] = self._traj[0].copy()
+        self._traj[0][0, 3] += 0.01
+        return np.array([0], np.int64)
 
     def optimise_now(self, iterations: int) -> FakeReport:
         self.optimise_calls.append(iterations)

@@ -104,6 +104,24 @@ def test_every_publication_holds_exactly_the_touched_chunks(fake_factory, record
     assert seen == {0, 1, 2}
 
 
+def test_end_of_sequence_finishes_the_system_and_republishes_what_moved(fake_factory, recorder, tmp_path):
+    w = make_worker(fake_factory, recorder, tmp_path, data="fake:6")
+    try:
+        w.post(Step(6))
+        w.wait_for(lambda s: s.activity == "finished", TIMEOUT)
+        w.post(Step())  # past the end: nothing more to finish
+        w.wait_for(lambda s: s.activity == "finished" and s.frames_stepped == 6, TIMEOUT)
+    finally:
+        w.stop()
+    system = fake_factory.made[0].system
+    assert system.finish_calls == 1
+    last = [u for u in recorder.updates if u.chunks is not None][-1]
+    # Frame 0's chunk went out again, with the moved Gaussians and pose.
+    assert 0 in last.chunks.tolist()
+    np.testing.assert_allclose(last.snapshot.means[last.snapshot.frame_id == 0], system.snapshot(np.array([0])).means)
+    assert last.trajectory is not None and np.allclose(last.trajectory[0], system.trajectory()[0])
+
+
 def test_play_is_throttled_and_coalesces_chunks(fake_factory, recorder, tmp_path):
     # A fake clock: every call advances 10 ms, so 12 steps span well under a second of
     # "time" and the 2 updates/s cap must merge them.

@@ -121,6 +121,43 @@ def test_keyframes_are_kept_compact_for_the_optimisation():
     assert k.rgb.nbytes + k.depth.nbytes < 0.4 * (full.rgb.nbytes + full.depth.nbytes + full.rgb[..., 0].astype(np.int64).nbytes)
 
 
+def test_finish_moves_gaussians_with_the_last_keyframes_loop_closure():
+    """A run that ends on a keyframe whose loop-closure search still runs in the background:
+    finish() adds the loop closure, and the Gaussians of the corrected frames follow their
+    frames' poses while the others stay put."""
+    import dataclasses
+
+    from gs4.slam.tracker import TrackerConfig, make_tracker
+
+    w, h = 160, 120
+    seq = open_sequence(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "icl_livingroom1_micro", width=w, height=h)
+    out = [seq[i] for i in range(30)]
+    walk = out + [dataclasses.replace(f, index=30 + k) for k, f in enumerate(reversed(out))]
+    inline = make_tracker(TrackerConfig(edge_search="inline"))
+    last_loop = max(new for f in walk for new, _ in inline.track(f).loop_closures)
+    cfg = load_system_config(None, {
+        "predictor.kind": "baseline", "tracker.edge_search": "background", "optimiser.iterations": 0,
+        "eval.live": False, "data.width": w, "data.height": h,
+    })
+    system = SLAMSystem(cfg, K=seq.K, width=w, height=h, class_names=seq.class_names)
+    for f in walk[: last_loop + 1]:
+        assert system.step(f).tracking_ok
+    assert all(new != last_loop for new, _ in system.tracker.loop_closures)
+    g = system.map.view()
+    means, ids = g.means.clone(), g.frame_id.clone()
+    before = system.trajectory()
+    moved = system.finish()
+    assert any(new == last_loop for new, _ in system.tracker.loop_closures)
+    assert len(moved) > 0
+    after = system.trajectory()
+    for i in moved.tolist():
+        assert not np.allclose(after[i], before[i])
+    hit = np.isin(ids.numpy(), moved)
+    delta = (system.map.view().means - means).norm(dim=1).numpy()
+    assert hit.any() and (delta[hit] > 0).all() and (delta[~hit] == 0).all()
+    assert len(system.finish()) == 0
+
+
 def test_tracking_failure_keeps_last_good_map():
     from dataclasses import replace
 

@@ -100,6 +100,7 @@ def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_fram
     for skip in (0, 3):
         tracker = make_tracker(dataclasses.replace(cfg, loop_skip_linked=skip))
         results = [tracker.track(f) for f in walk]
+        tracker.finish()
         assert all(r.ok for r in results)
         assert any(new >= len(icl_frames) > old for r in results for new, old in r.loop_closures)
         assert _ate_cm(tracker, walk) < 3.0
@@ -113,6 +114,53 @@ def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_fram
     assert redundant[3] == 0 and redundant[0] > 0, redundant
 
 
+def test_background_edge_search_adds_the_same_edges_one_frame_later(icl_frames):
+    """edge_search = background registers each keyframe to its candidates in a thread; the
+    next track call adds the edges, so the graph is the one inline search builds, and the
+    loop closures are reported by the frame after the keyframe that found them. One Open3D
+    thread each, so that no parallel reduction order can flip a borderline decision."""
+    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    runs = {}
+    for mode in ("inline", "background"):
+        tracker = make_tracker(TrackerConfig(edge_search=mode, num_threads=1))
+        results = [tracker.track(f) for f in walk]
+        tracker.finish()
+        assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+        runs[mode] = (tracker, results)
+    (inline, r_in), (bg, r_bg) = runs["inline"], runs["background"]
+    assert inline.keyframe_indices == bg.keyframe_indices
+    assert sorted((e.source, e.target) for e in bg._edges) == sorted((e.source, e.target) for e in inline._edges)
+    assert sorted(bg.loop_closures) == sorted(inline.loop_closures) and bg.loop_closures
+    assert all(new == r.frame_index for r in r_in for new, _ in r.loop_closures)
+    late = [(r.frame_index, new) for r in r_bg for new, _ in r.loop_closures]
+    assert late and all(i > new for i, new in late), late
+    assert any("loop_closure_background" in r.timings for r in r_bg) and not any("loop_closure" in r.timings for r in r_bg)
+    assert bg.num_pose_graph_solves == inline.num_pose_graph_solves
+    assert abs(_ate_cm(bg, walk) - _ate_cm(inline, walk)) < 0.2
+
+
+def test_finish_adds_the_last_keyframes_background_search(icl_frames):
+    """A sequence that ends on a keyframe whose loop closure is still being searched: finish()
+    waits for it, adds the loop closure, solves the graph and reports the corrected keyframes."""
+    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    inline = make_tracker(TrackerConfig(edge_search="inline"))
+    last_loop = max(new for f in walk for new, _ in inline.track(f).loop_closures)
+    tracker = make_tracker(TrackerConfig(edge_search="background"))
+    for f in walk[: last_loop + 1]:
+        assert tracker.track(f).ok
+    assert tracker.keyframe_indices[-1] == last_loop
+    assert all(new != last_loop for new, _ in tracker.loop_closures)
+    solves = tracker.num_pose_graph_solves
+    corrections = tracker.finish()
+    assert any(new == last_loop for new, _ in tracker.loop_closures)
+    assert tracker.num_pose_graph_solves == solves + 1
+    assert corrections and set(corrections) <= set(tracker.keyframe_indices)
+    traj = tracker.trajectory()
+    for i, T in corrections.items():
+        np.testing.assert_array_equal(T, traj[i])
+    assert tracker.finish() == {}
+
+
 def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_frames):
     """A candidate edge is kept only when registering back from its inverse lands on it."""
     tracker = make_tracker(TrackerConfig())
@@ -123,14 +171,14 @@ def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_fra
     T_init = np.linalg.inv(old.T_world_camera) @ new.T_world_camera
     reg = tracker._register(new.view, old.view, T_init, tracker._kf_criteria)
     assert reg.ok
-    assert tracker._consistent_backwards(new.view, old, reg.T_target_source)
+    assert tracker._consistent_backwards(new.view, old.view, reg.T_target_source)
     # The same edge 3 cm and 2 degrees off (what a wrong local minimum gives): registering
     # back converges to the right pose, so the two directions disagree.
     wrong = reg.T_target_source @ se3_exp(torch.tensor([0.03, -0.01, 0.0, 0.0, 0.035, 0.0], dtype=torch.float64)).numpy()
-    assert not tracker._consistent_backwards(new.view, old, wrong)
+    assert not tracker._consistent_backwards(new.view, old.view, wrong)
     # Switched off, nothing is checked.
     tracker.config = dataclasses.replace(tracker.config, edge_max_fb_error_m=0.0, edge_max_fb_error_deg=0.0)
-    assert tracker._consistent_backwards(new.view, old, wrong)
+    assert tracker._consistent_backwards(new.view, old.view, wrong)
 
 
 def test_subsampled_registration_agrees_with_full_resolution(icl_frames):
