@@ -55,6 +55,10 @@ class OptimiserConfig:
     iterations: int = 1
     #: Frames taken by pose change (the current frame is added on top).
     top_k: int = 4
+    #: When no keyframe was corrected (a keyframe's run, the on-demand button), this many of
+    #: the ``top_k`` frames are the keyframes optimised least recently (never optimised
+    #: first, then the longest ago) instead of the most recent ones.
+    history_frames: int = 0
     #: Run when a keyframe was corrected by more than either threshold. 1 cm is ~1.3 px
     #: at 2 m for a 320x240 camera (fx ~ 260); 0.5 degrees is ~2 px of image motion.
     trigger_translation_m: float = 0.01
@@ -108,6 +112,8 @@ def _validate_config(config: OptimiserConfig) -> None:
         raise ConfigError(f"optimiser.iterations: must be >= 0, got {config.iterations}")
     if config.top_k < 0:
         raise ConfigError(f"optimiser.top_k: must be >= 0, got {config.top_k}")
+    if not 0 <= config.history_frames <= config.top_k:
+        raise ConfigError(f"optimiser.history_frames: must lie in [0, top_k = {config.top_k}], got {config.history_frames}")
     if not 0.0 <= config.ssim_weight <= 1.0:
         raise ConfigError(f"optimiser.ssim_weight: must lie in [0, 1], got {config.ssim_weight}")
     for name in ("rgb_weight", "depth_weight", "trigger_translation_m", "trigger_rotation_deg", "cull_margin"):
@@ -178,12 +184,16 @@ def select_frames(
     current_index: int,
     config: OptimiserConfig,
     keyframe_indices: list[int] | None = None,
+    last_optimised: dict[int, int] | None = None,
 ) -> list[int]:
     """Frame indices to optimise: the top-k by pose change, plus the current frame.
 
     pose_changes: frame index -> (translation m, rotation deg) of the latest correction
     (score = translation / trigger_translation_m + rotation / trigger_rotation_deg). When it
-    is empty (the on-demand button), the k most recent keyframes are taken instead.
+    is empty (a keyframe's run, the on-demand button), the k most recent keyframes are taken
+    instead, ``history_frames`` of them replaced by the keyframes optimised least recently:
+    last_optimised maps frame index -> the number of the last run that optimised it (keyframes
+    missing from it were never optimised and come first, oldest first).
     Returns a sorted list without duplicates.
     """
     k = config.top_k
@@ -194,7 +204,12 @@ def select_frames(
         chosen = ranked[:k]
     else:
         recent = [i for i in (keyframe_indices or []) if i != current_index]
-        chosen = recent[-k:] if k > 0 else []
+        n_recent = k - min(config.history_frames, k)
+        chosen = recent[-n_recent:] if n_recent > 0 else []
+        older = [i for i in recent if i not in chosen]
+        runs = last_optimised or {}
+        older.sort(key=lambda i: (runs.get(i, -1), i))
+        chosen = chosen + older[: k - len(chosen)]
     return sorted(set(chosen) | {int(current_index)})
 
 

@@ -166,6 +166,9 @@ class SLAMSystem:
             self.mapper = BaselineMapper(cfg.baseline, self.map)
         #: Keyframes kept for the optimisation (frame index -> compact copy, see _KeptFrame).
         self._stored: dict[int, _KeptFrame] = {}
+        #: Frame index -> the number of the last optimisation run that included it.
+        self._optimised_in_run: dict[int, int] = {}
+        self._optimisation_runs = 0
         self._last_frame: Frame | None = None
         self._last_T: np.ndarray | None = None
         self.frames_processed = 0
@@ -343,9 +346,12 @@ class SLAMSystem:
         if self._last_frame is not None:
             known[self._last_frame.index] = self._last_frame
         sizes = {i: v for i, v in correction_sizes.items() if i in known}
-        chosen = [i for i in select_frames(sizes, current, oc, [i for i in self.keyframe_indices if i in known]) if i in known]
+        chosen = [i for i in select_frames(sizes, current, oc, [i for i in self.keyframe_indices if i in known], self._optimised_in_run) if i in known]
         if not chosen:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
+        self._optimisation_runs += 1
+        for i in chosen:
+            self._optimised_in_run[i] = self._optimisation_runs
         frames = [f.frame() if isinstance(f, _KeptFrame) else f for f in (known[i] for i in chosen)]
         Ts = np.stack([traj.get(i, self._last_T) for i in chosen])
         t0 = time.perf_counter()

@@ -212,6 +212,23 @@ def test_trigger_and_frame_selection():
     assert select_frames({}, 42, cfg, keyframe_indices=[0, 10, 20, 30, 42]) == [20, 30, 42]
 
 
+def test_history_frames_replace_recent_keyframes_by_the_least_recently_optimised():
+    cfg = OptimiserConfig(top_k=4, history_frames=2)
+    kfs = [0, 10, 20, 30, 40, 50, 60]
+    # Nothing optimised yet: the 2 most recent, then the oldest never-optimised ones.
+    assert select_frames({}, 60, cfg, kfs, {}) == [0, 10, 40, 50, 60]
+    # 20 was never optimised, 0 the longest ago, 10 more recently.
+    assert select_frames({}, 60, cfg, kfs, {0: 1, 10: 2, 30: 2, 40: 3, 50: 3}) == [0, 20, 40, 50, 60]
+    # Fewer keyframes than top_k: all of them.
+    assert select_frames({}, 60, cfg, [0, 50, 60], {}) == [0, 50, 60]
+    # All history: the least recently optimised ones only (50, never optimised, first).
+    assert select_frames({}, 60, dataclasses.replace(cfg, history_frames=4), kfs, {0: 5, 10: 4, 20: 3, 30: 2, 40: 1}) == [20, 30, 40, 50, 60]
+    # Corrections still rank by pose change.
+    assert select_frames({10: (0.03, 0.0), 20: (0.0, 0.0)}, 60, cfg, kfs, {}) == [10, 20, 60]
+    with pytest.raises(ConfigError, match="optimiser.history_frames"):
+        optimise(GaussianMap(2, 0), [], np.zeros((0, 4, 4)), 1, OptimiserConfig(top_k=2, history_frames=3))
+
+
 def test_bad_input_is_refused(scene):
     g, targets = scene
     m = _map(g)
