@@ -129,7 +129,7 @@ def part_quality(name: str, spec: str, args) -> None:
         idx = [i for i in sorted(tr) if i in ref]
         return 100 * ate_rmse(np.stack([tr[i] for i in idx]), np.stack([ref[i] for i in idx]))
 
-    oc = dataclasses.replace(cfg.optimiser, top_k=args.views - 1)
+    oc = dataclasses.replace(cfg.optimiser, top_k=args.views - 1, history_frames=0)  # the most recent keyframes, as before
     chosen = [i for i in select_frames({}, frames[-1].index, oc, system.keyframe_indices) if i in traj]
     opt_frames = [frames[i] for i in chosen]
     T_opt = np.stack([traj[i] for i in chosen])

@@ -21,7 +21,8 @@ tracker:
   kind: open3d
 optimiser:
   iterations: 1
-  top_k: 4
+  top_k: 6            # keyframes per run (plus the current frame) ...
+  history_frames: 3    # ... of which these are the ones optimised least recently (see OptimiserConfig)
 data:
   width: 320
   height: 240

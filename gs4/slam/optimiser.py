@@ -54,11 +54,16 @@ class OptimiserConfig:
     #: Optimiser steps per triggered run (the paper uses 1-5; 0 switches the step off).
     iterations: int = 1
     #: Frames taken by pose change (the current frame is added on top).
-    top_k: int = 4
+    top_k: int = 6
     #: When no keyframe was corrected (a keyframe's run, the on-demand button), this many of
-    #: the ``top_k`` frames are the keyframes optimised least recently (never optimised
-    #: first, then the longest ago) instead of the most recent ones.
-    history_frames: int = 0
+    #: the ``top_k`` frames (at most all of them) are the keyframes optimised least recently
+    #: (never optimised first, then the longest ago) instead of the most recent ones, so
+    #: that older views are not forgotten while the map changes for the newer ones. Chosen
+    #: on validation seeds 900010 / 11 / 12 (PSNR gain of top_k 6 with 3 history frames over
+    #: top_k 4 without, dB): 320x240, 60 frames, 1 iteration +0.39 / +0.12 / +0.80, 5
+    #: iterations +0.41 / +0.50 / -0.06; 640x480, 30 frames, 5 iterations +0.95 / 0.00 / +0.60,
+    #: for 5-25 % lower FPS at 5 iterations (README, "GS4 vs the per-scene optimisation baseline").
+    history_frames: int = 3
     #: Run when a keyframe was corrected by more than either threshold. 1 cm is ~1.3 px
     #: at 2 m for a 320x240 camera (fx ~ 260); 0.5 degrees is ~2 px of image motion.
     trigger_translation_m: float = 0.01
@@ -112,8 +117,8 @@ def _validate_config(config: OptimiserConfig) -> None:
         raise ConfigError(f"optimiser.iterations: must be >= 0, got {config.iterations}")
     if config.top_k < 0:
         raise ConfigError(f"optimiser.top_k: must be >= 0, got {config.top_k}")
-    if not 0 <= config.history_frames <= config.top_k:
-        raise ConfigError(f"optimiser.history_frames: must lie in [0, top_k = {config.top_k}], got {config.history_frames}")
+    if config.history_frames < 0:
+        raise ConfigError(f"optimiser.history_frames: must be >= 0, got {config.history_frames}")
     if not 0.0 <= config.ssim_weight <= 1.0:
         raise ConfigError(f"optimiser.ssim_weight: must lie in [0, 1], got {config.ssim_weight}")
     for name in ("rgb_weight", "depth_weight", "trigger_translation_m", "trigger_rotation_deg", "cull_margin"):

@@ -336,7 +336,7 @@ class SLAMSystem:
 
     # -- optimisation -----------------------------------------------------------------
     def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int) -> OptimiseReport:
-        """Top-k frames by pose change (or the latest keyframes) plus ``current``; poses fed back."""
+        """Top-k frames by pose change (or the latest and the least recently optimised keyframes) plus ``current``; poses fed back."""
         from gs4.slam.optimiser import optimise, select_frames
 
         oc = self.config.optimiser

@@ -167,8 +167,8 @@ class TrackerConfig:
     #: 0.64 / 0.63) at 60.6 / 50.3 / 45.3 ms per frame (README, "Tracking").
     loop_skip_linked: int = 3
     #: Where each new keyframe's registrations to earlier keyframes run (the nearby and
-    #: loop-closure candidates with their checks, ~40 % of the tracker's work with loop
-    #: closure on ICL). ``background``: in a thread, as SLAM back-ends do, instead of inside
+    #: loop-closure candidates with their checks, about a third of the tracker's work with
+    #: loop closure on ICL). ``background``: in a thread, as SLAM back-ends do, instead of inside
     #: that frame's ``track`` call; the next ``track`` call waits for them after its own
     #: odometry, then adds their edges and solves the pose graph, so the result does not
     #: depend on timing (the same edges as ``inline``, entering the graph one frame later;
@@ -176,8 +176,8 @@ class TrackerConfig:
     #: overlaps the frame's prediction and mapping. ``inline``: inside ``track``. ``auto``:
     #: ``background`` when the process may use at least ``num_threads`` + torch's thread
     #: count cores, else ``inline``: on 2 cores the thread cut ICL's in-system tracking time
-    #: from 43 to 30 ms per frame (p95 152 -> 42 ms) but made the whole run 7-13 % slower,
-    #: its Open3D threads competing with torch's (README, "Tracking").
+    #: from 41-43 to 28-31 ms per frame (p95 146-152 -> 40-44 ms) but made the whole run
+    #: 0.5-13 % slower, its Open3D threads competing with torch's (README, "Tracking").
     edge_search: Literal["auto", "background", "inline"] = "auto"
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
@@ -1007,7 +1007,7 @@ class Open3DTracker(Tracker):
         messages = []
         if loops:
             self._last_loop_keyframe = job.keyframe
-            messages.append(f"keyframe {job.keyframe} (frame {job.frame_index}): loop closure with keyframe(s) " + ", ".join(str(b) for _, b in loops))
+            messages.append(f"keyframe of frame {job.frame_index}: loop closure with the keyframe(s) of frame(s) " + ", ".join(str(b) for _, b in loops))
         if loops or len(self._keyframes) > cfg.pose_graph_min_keyframes:
             t0 = time.perf_counter()
             messages.append(self._optimise_pose_graph(i))

@@ -201,7 +201,7 @@ def test_apply_pose_corrections_moves_gaussians_with_their_frame(scene):
 
 
 def test_trigger_and_frame_selection():
-    cfg = OptimiserConfig(top_k=2, trigger_translation_m=0.01, trigger_rotation_deg=0.5)
+    cfg = OptimiserConfig(top_k=2, trigger_translation_m=0.01, trigger_rotation_deg=0.5, history_frames=0)
     assert not needs_optimisation({3: (0.004, 0.1)}, cfg)
     assert needs_optimisation({3: (0.004, 0.1), 7: (0.02, 0.0)}, cfg)
     assert needs_optimisation({3: (0.0, 0.8)}, cfg)
@@ -226,7 +226,9 @@ def test_history_frames_replace_recent_keyframes_by_the_least_recently_optimised
     # Corrections still rank by pose change.
     assert select_frames({10: (0.03, 0.0), 20: (0.0, 0.0)}, 60, cfg, kfs, {}) == [10, 20, 60]
     with pytest.raises(ConfigError, match="optimiser.history_frames"):
-        optimise(GaussianMap(2, 0), [], np.zeros((0, 4, 4)), 1, OptimiserConfig(top_k=2, history_frames=3))
+        optimise(GaussianMap(2, 0), [], np.zeros((0, 4, 4)), 1, OptimiserConfig(history_frames=-1))
+    # More history frames than top_k: all top_k are history.
+    assert select_frames({}, 60, OptimiserConfig(top_k=2, history_frames=3), kfs, {}) == [0, 10, 60]
 
 
 def test_bad_input_is_refused(scene):
