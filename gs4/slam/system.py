@@ -234,12 +234,7 @@ class SLAMSystem:
         touched: list[np.ndarray] = []
         added = pruned = 0
         if track.corrections and cfg.optimiser.move_gaussians_with_poses and len(self.map):
-            from gs4.slam.optimiser import apply_pose_corrections
-
-            # Gaussians follow the pose correction of the frame that created them.
-            after = self.tracker.trajectory()
-            if apply_pose_corrections(self.map, before, after):
-                touched.append(np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64))
+            touched.append(self._follow_pose_corrections(before))
         if cfg.mapper == "gs4":
             t1 = time.perf_counter()
             predicted = self.predictor.predict(frame, stage=self._stage, T_world_camera=T)
@@ -324,15 +319,20 @@ class SLAMSystem:
         move = self.config.optimiser.move_gaussians_with_poses and len(self.map) > 0
         before = self.tracker.trajectory() if move else {}
         corrections = self.tracker.finish()
-        moved = np.zeros(0, np.int64)
-        if corrections and move:
-            from gs4.slam.optimiser import apply_pose_corrections
-
-            after = self.tracker.trajectory()
-            if apply_pose_corrections(self.map, before, after):
-                moved = np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64)
+        moved = self._follow_pose_corrections(before) if corrections and move else np.zeros(0, np.int64)
         self.seconds["tracking"] += time.perf_counter() - t0
         return moved
+
+    def _follow_pose_corrections(self, before: dict[int, np.ndarray]) -> np.ndarray:
+        """Move every Gaussian with the correction of the frame that created it, from the
+        trajectory ``before`` (frame -> T_world_camera [4, 4]) to the tracker's current one.
+        Returns the frames whose pose changed [T] int64 (none when no Gaussian moved)."""
+        from gs4.slam.optimiser import apply_pose_corrections
+
+        after = self.tracker.trajectory()
+        if not apply_pose_corrections(self.map, before, after):
+            return np.zeros(0, np.int64)
+        return np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64)
 
     # -- optimisation -----------------------------------------------------------------
     def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int) -> OptimiseReport:
