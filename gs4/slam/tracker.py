@@ -712,6 +712,11 @@ class Open3DTracker(Tracker):
         msgs, lp = self._collect(i, timings)
         messages.extend(msgs)
         loops.extend(lp)
+        # The search may have moved keyframes: from here on every pose is the current graph's, so
+        # inline and background search see the same numbers (the odometry above used only
+        # keyframe-relative ones).
+        T_world_prev = self._pose_of(self._last_good)
+        T_world_pred = T_world_prev @ (self._velocity if self._velocity_valid else np.eye(4))
         promoted = recovered = False
         if not reg.ok and self._lost_streak == 0 and self._last_good != kf.frame_index:
             # Lost the keyframe: fall back to the previous frame and make it the keyframe.
@@ -756,6 +761,8 @@ class Open3DTracker(Tracker):
                 timings, t_start, T_world_pred,
             )
         self._records[i] = _Record(kf_pos, reg.T_target_source, True)
+        # The measured motion, before this frame's own keyframe search can correct either pose.
+        velocity = np.linalg.inv(T_world_prev) @ T_world_cur if gap == 1 else None
         head = f"frame {i}: tracked against keyframe {kf.frame_index} (fitness {reg.fitness:.2f})"
         kdt, kdr = pose_change(kf.T_world_camera, T_world_cur)
         if kf.reference_fitness is None:
@@ -772,7 +779,7 @@ class Open3DTracker(Tracker):
             messages.extend(msgs)
             loops.extend(lp)
         corrections, sizes = self._corrections_since(before)
-        self._set_last_good(i, view)
+        self._set_last_good(i, view, velocity)
         self._lost_streak = 0
         T_out = self._pose_of(i)
         timings["total"] = time.perf_counter() - t_start
@@ -792,15 +799,11 @@ class Open3DTracker(Tracker):
         rec = self._records[i]
         return self._keyframes[rec.keyframe].T_world_camera @ rec.T_keyframe_camera
 
-    def _set_last_good(self, i: int, view: _View) -> None:
-        prev = self._last_good
-        if prev is not None and i - prev == 1 and self._records[prev].ok:
-            # Both poses from the current state, so a pose-graph correction is not mistaken for motion.
-            self._velocity = np.linalg.inv(self._pose_of(prev)) @ self._pose_of(i)
-            self._velocity_valid = True
-        else:
-            self._velocity = np.eye(4)
-            self._velocity_valid = False
+    def _set_last_good(self, i: int, view: _View, velocity: np.ndarray | None = None) -> None:
+        """Make frame ``i`` the last good one; ``velocity`` [4, 4] is T_prev_cur from the previous
+        frame (None: no constant-velocity prediction for the next frame)."""
+        self._velocity = np.eye(4) if velocity is None else velocity
+        self._velocity_valid = velocity is not None
         self._last_good = i
         self._last_view = view
         # Only the last good frame and the latest keyframe keep their Open3D images.

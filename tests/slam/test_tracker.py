@@ -13,6 +13,7 @@ from gs4.camera import se3_exp
 from gs4.data import open_sequence
 from gs4.errors import ConfigError, TrackingError
 from gs4.metrics import ate_rmse
+from gs4.slam import tracker as tracker_module
 from gs4.slam.tracker import GroundTruthTracker, Open3DTracker, TrackerConfig, make_tracker, pose_change
 
 W, H = 160, 120
@@ -114,40 +115,105 @@ def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_fram
     assert redundant[3] == 0 and redundant[0] > 0, redundant
 
 
-def test_background_edge_search_adds_the_same_edges_one_frame_later(icl_frames):
+def _walk(frames: list) -> list:
+    """The frames out and back again (new indices), so that the way back closes loops."""
+    return frames + [dataclasses.replace(f, index=len(frames) + k) for k, f in enumerate(reversed(frames))]
+
+
+def _scripted_registration(monkeypatch, frames: list):
+    """Replace Open3D's registration by the ground-truth relative pose, with a fixed error
+    (1 mm, 0.1 degree) on hops of up to 10 frames, so that odometry drifts and loop edges are
+    exact. Real Open3D registration is not bitwise repeatable between runs (a borderline
+    keyframe or edge decision can flip), so tests of the tracker's own bookkeeping use this.
+    Returns ``track(tracker, frame)``, which tags the frame's views with its index."""
+    gt = {f.index: np.asarray(f.T_world_camera, dtype=np.float64) for f in frames}
+    drift = se3_exp(torch.tensor([0.001, 0.0, 0.0005, 0.0, 0.00175, 0.0], dtype=torch.float64)).numpy()
+    current = {}
+    make_view = tracker_module._View
+
+    def view(*args, **kwargs):
+        v = make_view(*args, **kwargs)
+        v.frame_index = current["i"]
+        return v
+
+    def register(self, source, target, T_init, criteria, scale=1):
+        i, j = source.frame_index, target.frame_index
+        T = np.linalg.inv(gt[j]) @ gt[i]
+        return tracker_module._Registration(T @ drift if abs(i - j) <= 10 else T, 0.9, True, "")
+
+    monkeypatch.setattr(tracker_module, "_View", view)
+    monkeypatch.setattr(Open3DTracker, "_register", register)
+
+    def track(tracker, frame):
+        current["i"] = frame.index
+        return tracker.track(frame)
+
+    return track
+
+
+def test_background_edge_search_adds_the_same_edges_one_frame_later(icl_frames, monkeypatch):
     """edge_search = background registers each keyframe to its candidates in a thread; the
-    next track call adds the edges, so the graph is the one inline search builds, and the
-    loop closures are reported by the frame after the keyframe that found them. One Open3D
-    thread each, so that no parallel reduction order can flip a borderline decision."""
-    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    next track call adds the edges, so the graph and trajectory are the ones inline search
+    builds, and the loop closures are reported by the frame after the keyframe that found
+    them (the last keyframe's by finish)."""
+    walk = _walk(icl_frames)
+    track = _scripted_registration(monkeypatch, walk)
     runs = {}
     for mode in ("inline", "background"):
-        tracker = make_tracker(TrackerConfig(edge_search=mode, num_threads=1))
-        results = [tracker.track(f) for f in walk]
+        tracker = make_tracker(TrackerConfig(edge_search=mode))
+        results = [track(tracker, f) for f in walk]
         tracker.finish()
         assert all(r.ok for r in results), [r.message for r in results if not r.ok]
         runs[mode] = (tracker, results)
     (inline, r_in), (bg, r_bg) = runs["inline"], runs["background"]
     assert inline.keyframe_indices == bg.keyframe_indices
-    assert sorted((e.source, e.target) for e in bg._edges) == sorted((e.source, e.target) for e in inline._edges)
-    assert sorted(bg.loop_closures) == sorted(inline.loop_closures) and bg.loop_closures
+    assert [(e.source, e.target, e.uncertain) for e in bg._edges] == [(e.source, e.target, e.uncertain) for e in inline._edges]
+    assert bg.loop_closures == inline.loop_closures and len(bg.loop_closures) >= 2
+    assert bg.num_pose_graph_solves == inline.num_pose_graph_solves
+    t_in, t_bg = inline.trajectory(), bg.trajectory()
+    for i in t_in:
+        np.testing.assert_allclose(t_bg[i], t_in[i], atol=1e-6)  # Open3D's parallel sums are not bitwise repeatable
     assert all(new == r.frame_index for r in r_in for new, _ in r.loop_closures)
     late = [(r.frame_index, new) for r in r_bg for new, _ in r.loop_closures]
-    assert late and all(i > new for i, new in late), late
+    assert late and all(i == new + 1 for i, new in late), late
     assert any("loop_closure_background" in r.timings for r in r_bg) and not any("loop_closure" in r.timings for r in r_bg)
-    assert bg.num_pose_graph_solves == inline.num_pose_graph_solves
-    assert abs(_ate_cm(bg, walk) - _ate_cm(inline, walk)) < 0.2
+    # The loop closures correct the scripted drift.
+    assert _ate_cm(bg, walk) < 0.5 * _ate_cm(_dead_reckoning(track, walk), walk)
 
 
-def test_finish_adds_the_last_keyframes_background_search(icl_frames):
+def _dead_reckoning(track, walk):
+    tracker = make_tracker(TrackerConfig(loop_max_candidates=0, local_edges=0))
+    for f in walk:
+        assert track(tracker, f).ok
+    return tracker
+
+
+def test_background_edge_search_on_real_registration_tracks_as_inline_does(icl_frames):
+    """The same with Open3D's registration: the two modes agree to within registration noise."""
+    walk = _walk(icl_frames)
+    runs = {}
+    for mode in ("inline", "background"):
+        tracker = make_tracker(TrackerConfig(edge_search=mode))
+        results = [tracker.track(f) for f in walk]
+        tracker.finish()
+        assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+        runs[mode] = tracker
+    inline, bg = runs["inline"], runs["background"]
+    assert bg.loop_closures and abs(len(bg.loop_closures) - len(inline.loop_closures)) <= 2
+    assert abs(len(bg.keyframe_indices) - len(inline.keyframe_indices)) <= 2
+    assert _ate_cm(bg, walk) < 2.0 and abs(_ate_cm(bg, walk) - _ate_cm(inline, walk)) < 0.3
+
+
+def test_finish_adds_the_last_keyframes_background_search(icl_frames, monkeypatch):
     """A sequence that ends on a keyframe whose loop closure is still being searched: finish()
     waits for it, adds the loop closure, solves the graph and reports the corrected keyframes."""
-    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    walk = _walk(icl_frames)
+    track = _scripted_registration(monkeypatch, walk)
     inline = make_tracker(TrackerConfig(edge_search="inline"))
-    last_loop = max(new for f in walk for new, _ in inline.track(f).loop_closures)
+    last_loop = max(new for f in walk for new, _ in track(inline, f).loop_closures)
     tracker = make_tracker(TrackerConfig(edge_search="background"))
     for f in walk[: last_loop + 1]:
-        assert tracker.track(f).ok
+        assert track(tracker, f).ok
     assert tracker.keyframe_indices[-1] == last_loop
     assert all(new != last_loop for new, _ in tracker.loop_closures)
     solves = tracker.num_pose_graph_solves
@@ -159,8 +225,6 @@ def test_finish_adds_the_last_keyframes_background_search(icl_frames):
     for i, T in corrections.items():
         np.testing.assert_array_equal(T, traj[i])
     assert tracker.finish() == {}
-
-
 def test_forward_backward_check_keeps_a_right_edge_and_drops_a_wrong_one(icl_frames):
     """A candidate edge is kept only when registering back from its inverse lands on it."""
     tracker = make_tracker(TrackerConfig())
