@@ -29,10 +29,12 @@ METHODS = {
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-def run_one(data: str, method: str, res: str, frames: int, out: Path, tracker: str) -> dict:
+def run_one(data: str, method: str, res: str, frames: int, out: Path, tracker: str, overrides: list[str] = ()) -> dict:
     w, h = res.split("x")
     cmd = [sys.executable, "-m", "gs4.cli", "run", "--data", data, "--width", w, "--height", h, "--tracker", tracker,
            "--out", str(out), "--quiet", "--checkpoint-every", "0", *METHODS[method]]
+    for item in overrides:
+        cmd += ["--set", item]
     if frames:
         cmd += ["--frames", str(frames)]
     env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
@@ -58,6 +60,8 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=0, help="frames per sequence (0 = all)")
     ap.add_argument("--tracker", default="open3d", choices=("open3d", "gt"))
     ap.add_argument("--out", default="runs/bench_slam")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override passed to every gs4 run, e.g. --set tracker.edge_search=inline (repeatable)")
     ap.add_argument("--memory", type=int, default=0, help="also run GS4 over a synthetic sequence of this many frames and print RSS")
     args = ap.parse_args()
     out = Path(args.out)
@@ -67,7 +71,7 @@ def main() -> int:
             results = {}
             for method in args.methods:
                 tag = f"{Path(data).name if '/' in data else data.replace(':', '_').replace(',', '_')}_{res}_{method}"
-                m = run_one(data, method, res, args.frames, out / tag, args.tracker)
+                m = run_one(data, method, res, args.frames, out / tag, args.tracker, args.set)
                 if m:
                     results[method] = m
                     rows.append((data, res, method, m))

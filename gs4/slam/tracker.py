@@ -174,10 +174,11 @@ class TrackerConfig:
     #: depend on timing (the same edges as ``inline``, entering the graph one frame later;
     #: :meth:`Tracker.finish` adds the last keyframe's). In the SLAM system the search then
     #: overlaps the frame's prediction and mapping. ``inline``: inside ``track``. ``auto``:
-    #: ``background`` when the process may use at least ``num_threads`` + torch's thread
-    #: count cores, else ``inline``: on 2 cores the thread cut ICL's in-system tracking time
-    #: from 41-43 to 28-31 ms per frame (p95 146-152 -> 40-44 ms) but made the whole run
-    #: 0.5-13 % slower, its Open3D threads competing with torch's (README, "Tracking").
+    #: ``background`` when the process may use at least 2 cores, else ``inline`` (on one core
+    #: nothing can overlap). On 2 cores, ICL in the SLAM system, 320x240, 1 iteration, the
+    #: thread cut tracking from 40-43 to 27-29 ms per frame (p95 143-155 -> 38-41 ms); the
+    #: whole run's wall time changed by -1.6 to +2.4 s of 51-55 s over 7 interleaved pairs,
+    #: +0.3 s on average (README, "Tracking").
     edge_search: Literal["auto", "background", "inline"] = "auto"
     #: An edge is kept when info[5, 5] / (W * H) (fraction of pixels with a correspondence)
     #: exceeds this.
@@ -291,16 +292,14 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
 
 
 def _use_background_search(config: TrackerConfig) -> bool:
-    """Whether the edge search runs in a thread (``edge_search``; ``auto``: when there are cores to spare)."""
+    """Whether the edge search runs in a thread (``edge_search``; ``auto``: when the process may use 2 cores or more)."""
     if config.edge_search != "auto":
         return config.edge_search == "background"
-    import torch
-
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
-    return cores >= int(config.num_threads) + torch.get_num_threads()
+    return cores >= 2
 
 
 def _validate_config(config: TrackerConfig) -> None:

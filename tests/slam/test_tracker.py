@@ -204,6 +204,14 @@ def test_background_edge_search_on_real_registration_tracks_as_inline_does(icl_f
     assert _ate_cm(bg, walk) < 2.0 and abs(_ate_cm(bg, walk) - _ate_cm(inline, walk)) < 0.3
 
 
+def test_auto_edge_search_runs_in_the_background_from_two_cores(monkeypatch):
+    for cores, background in ((1, False), (2, True), (16, True)):
+        monkeypatch.setattr(tracker_module.os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
+        assert tracker_module._use_background_search(TrackerConfig()) is background
+        assert tracker_module._use_background_search(TrackerConfig(edge_search="inline")) is False
+        assert tracker_module._use_background_search(TrackerConfig(edge_search="background")) is True
+
+
 def test_finish_adds_the_last_keyframes_background_search(icl_frames, monkeypatch):
     """A sequence that ends on a keyframe whose loop closure is still being searched: finish()
     waits for it, adds the loop closure, solves the graph and reports the corrected keyframes."""
