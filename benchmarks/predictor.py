@@ -93,6 +93,8 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--runtime", default="auto", choices=["auto", "torch", "onnxruntime"],
                     help="what runs the backbones (auto: ONNX Runtime on CPU when installed)")
+    ap.add_argument("--missing-depth", choices=["drop", "far"], default=None,
+                    help="cells without valid depth (PredictorConfig.missing_depth; default: the checkpoint's)")
     ap.add_argument("--per-class", action="store_true", help="per-class pixel counts and IoU of the learned model (synthetic)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -100,6 +102,8 @@ def main() -> int:
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
     big = max(sizes)
     model = load_predictor(args.checkpoint, runtime=args.runtime)
+    if args.missing_depth is not None:
+        model.config.missing_depth = args.missing_depth
     base = BaselinePredictor(model.num_classes, model.feature_dim, radius_factor=args.baseline_radius)
     g = model.config.subdivide
     contenders = [("learned", model), ("baseline", base)]

@@ -124,6 +124,15 @@ class PredictorConfig:
     #: stage 2 / 3 / 4 mIoU 40.5 -> 48.1, 37.9 -> 48.1, 43.9 -> 46.8 with the same mIoU over
     #: the ground-truth classes and pixel accuracy; docs/training/semantic.md, session 12).
     min_class_fraction: float = 0.0
+    #: Inference only (eval mode): what a Gaussian cell inside the image with no valid depth
+    #: pixel becomes. ``drop``: nothing (a hole, rendered as background). ``far``: one
+    #: isotropic Gaussian of the cell's colour at ``far_depth_m`` along the cell's ray,
+    #: as wide as the cell's footprint there, at ``init_opacity``. The heads' corrections are
+    #: not applied to it: training never supervised cells without depth. It stands for what
+    #: the sensor could not measure (a window, sky, a surface beyond the sensor's range),
+    #: and lies behind the measured scene, so other views see it only through gaps.
+    missing_depth: str = "drop"
+    far_depth_m: float = 8.0
 
     @property
     def num_classes(self) -> int:
@@ -258,6 +267,10 @@ class Predictor(_SemanticPath):
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         check_class_logit_bias(config.class_logit_bias, config.num_classes)
+        if config.missing_depth not in ("drop", "far"):
+            raise ConfigError(f"predictor.missing_depth = {config.missing_depth!r}: expected 'drop' or 'far'")
+        if not config.far_depth_m > 0.0:
+            raise ConfigError(f"predictor.far_depth_m = {config.far_depth_m}: expected a depth in metres > 0")
         if not 0.0 <= config.min_class_fraction < 1.0:
             raise ConfigError(f"predictor.min_class_fraction = {config.min_class_fraction}: expected a fraction in [0, 1) (0 = off)")
         self.config = config
@@ -327,13 +340,17 @@ class Predictor(_SemanticPath):
         if pooled and 2 in sem:
             sem.update({s: pool_cell_logits(sem[2], stage_stride(s) // stage_stride(2), rgb.shape[2:], stage_stride(2) // self.config.subdivide)
                         for s in pooled})
+        image_hw = tuple(rgb.shape[2:])
         rgb, depth = pad_to_multiple(rgb, depth, 32)
         enc, dec = self.backbone(rgb, depth, K)
-        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s)) for s in stages}
+        out = {s: self._decode(s, enc[s - 1], dec[s - 1], rgb, depth, K, T_world_camera, sem.get(s), image_hw) for s in stages}
         return out[stage] if isinstance(stage, int) else out
 
     def _decode(self, stage: int, enc: torch.Tensor, dec: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor,
-                K: torch.Tensor, T_world_camera: torch.Tensor, sem: torch.Tensor | None = None) -> PredictionBatch:
+                K: torch.Tensor, T_world_camera: torch.Tensor, sem: torch.Tensor | None = None,
+                image_hw: tuple[int, int] | None = None) -> PredictionBatch:
+        """One stage's Gaussians from the backbone's tokens; rgb / depth padded, ``image_hw``
+        the unpadded (H, W) (None: no padding)."""
         cfg = self.config
         g = cfg.subdivide
         stride = stage_stride(stage) // g  # the Gaussians' cell size in pixels
@@ -361,16 +378,32 @@ class Predictor(_SemanticPath):
         quats = _rotate_quats(T_world_camera, q_cam)
         logit0 = math.log(cfg.init_opacity / (1.0 - cfg.init_opacity))
         colors = (base.color + geo[..., _GEO["drgb"]]).clamp(0.0, 1.0)
+        opacity_logits = logit0 + geo[..., 13]
+        valid = base.valid
+        if cfg.missing_depth == "far" and not self.training:
+            H, W = image_hw if image_hw is not None else rgb.shape[2:]
+            off = (stride - 1) / 2.0
+            far = ~base.valid & ((base.v - off) < H) & ((base.u - off) < W)  # [B, h, w], cells of the unpadded image
+            if bool(far.any()):
+                zf = torch.full_like(z0, cfg.far_depth_m)
+                f3 = far[..., None]
+                means = torch.where(f3, backproject_tokens(base.u, base.v, zf, K, T_world_camera), means)
+                log_far = torch.log((cfg.radius_factor * stride * zf) / fx)
+                log_scales = torch.where(f3, log_far[..., None].expand_as(log_scales), log_scales)
+                quats = torch.where(f3, torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device, dtype=x.dtype).expand_as(quats), quats)
+                colors = torch.where(f3, base.color, colors)
+                opacity_logits = torch.where(far, torch.full_like(opacity_logits, logit0), opacity_logits)
+                valid = valid | far
         T = h * w
         return PredictionBatch(
             means=means.reshape(B, T, 3),
             log_scales=log_scales.reshape(B, T, 3),
             quats=quats.reshape(B, T, 4),
-            opacity_logits=(logit0 + geo[..., 13]).reshape(B, T),
+            opacity_logits=opacity_logits.reshape(B, T),
             colors=colors.reshape(B, T, 3),
             sem_logits=sem.reshape(B, T, -1),
             features=x.reshape(B, T, -1),
-            valid=base.valid.reshape(B, T),
+            valid=valid.reshape(B, T),
             grid=(h, w),
             stride=stride,
         )

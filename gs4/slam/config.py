@@ -40,8 +40,16 @@ class PredictorRunConfig:
     #: What runs the backbones' convolutions at inference (``Predictor.set_runtime``): ``auto``
     #: (ONNX Runtime on CPU when installed, else torch), ``torch`` or ``onnxruntime``.
     runtime: Literal["auto", "torch", "onnxruntime"] = "auto"
+    #: Cells without valid depth: ``drop`` or ``far`` (``PredictorConfig.missing_depth``;
+    #: None = the checkpoint's setting), and the depth of the ``far`` Gaussians in metres.
+    missing_depth: Literal["drop", "far"] | None = None
+    far_depth_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.missing_depth is not None and self.missing_depth not in ("drop", "far"):
+            raise ConfigError(f"predictor.missing_depth: expected 'drop', 'far' or null, got {self.missing_depth!r}")
+        if self.far_depth_m is not None and not self.far_depth_m > 0.0:
+            raise ConfigError(f"predictor.far_depth_m: expected a depth in metres > 0 or null, got {self.far_depth_m}")
         if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:
             raise ConfigError(f"predictor.semantic_scale: expected a factor in (0, 1] (1 = one pass) or null, got {self.semantic_scale}")
         if self.semantic_width is not None and self.semantic_width < 0:

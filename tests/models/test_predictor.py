@@ -89,6 +89,43 @@ def test_tokens_without_depth_are_dropped_and_counts(model):
         assert len(g) == int(valid.sum())
 
 
+def test_far_missing_depth_fills_the_cells_without_depth(model):
+    """missing_depth = far: every cell of the image without a valid depth pixel becomes one
+    isotropic Gaussian of its colour at far_depth_m on its ray; cells with depth and the
+    padding are as with drop; training never makes them."""
+    f = _frame(w=96, h=60, hole=True)  # padded to 64 rows: the last row of cells is partly padding
+    far_model = copy.deepcopy(model)
+    far_model.config = replace(model.config, missing_depth="far", far_depth_m=7.0)
+    stride = 8
+    with torch.no_grad():
+        drop = model.forward_tensors(*_tensors(f), 2)
+        far = far_model.forward_tensors(*_tensors(f), 2)
+    h, w = far.grid
+    inside = torch.zeros(h, w, dtype=torch.bool)
+    inside[: -(-60 // stride), : 96 // stride] = True
+    assert torch.equal(far.valid[0], inside.reshape(-1))  # every cell of the image, no padding cell
+    new = far.valid[0] & ~drop.valid[0]
+    assert int(new.sum()) == 8 * 3  # the left quarter (3 cell columns) of the 8 rows has no depth
+    torch.testing.assert_close(far.means[0][drop.valid[0]], drop.means[0][drop.valid[0]])
+    torch.testing.assert_close(far.colors[0][drop.valid[0]], drop.colors[0][drop.valid[0]])
+    uv, z = project_points(far.means[0][new].double(), torch.from_numpy(f.K), torch.from_numpy(f.T_world_camera))
+    rows, cols = torch.nonzero(new.reshape(h, w), as_tuple=True)
+    np.testing.assert_allclose(uv[:, 0].numpy(), cols.numpy() * stride + 3.5, atol=1e-4)
+    np.testing.assert_allclose(uv[:, 1].numpy(), rows.numpy() * stride + 3.5, atol=1e-4)
+    np.testing.assert_allclose(z.numpy(), 7.0, rtol=1e-5)
+    np.testing.assert_allclose(far.log_scales[0][new].exp().numpy(), model.config.radius_factor * stride * 7.0 / 80.0, rtol=1e-5)
+    padded = torch.nn.functional.pad(torch.from_numpy(f.rgb).permute(2, 0, 1)[None], (0, 0, 0, 4))  # as the model pads
+    cell_rgb = torch.nn.functional.avg_pool2d(padded, stride)[0].permute(1, 2, 0).reshape(-1, 3)
+    torch.testing.assert_close(far.colors[0][new], cell_rgb[new])
+    far_model.train()
+    with torch.no_grad():
+        trained = far_model.forward_tensors(*_tensors(f), 2)
+    assert torch.equal(trained.valid, drop.valid)
+    for bad in ({"missing_depth": "fill"}, {"far_depth_m": 0.0}):
+        with pytest.raises(ConfigError, match="missing_depth|far_depth_m"):
+            Predictor(replace(PredictorConfig(), **bad))
+
+
 def test_baseline_means_project_to_token_centres():
     f = _frame(hole=False)
     g = BaselinePredictor(radius_factor=0.5).predict(f, stage=2)

@@ -68,6 +68,19 @@ def test_min_class_fraction_override():
         _system(**{"predictor.min_class_fraction": 1.5})
 
 
+def test_missing_depth_override():
+    """predictor.missing_depth / far_depth_m: None keeps the checkpoint's (drop), a value sets it, a bad one is an error naming the key."""
+    from gs4.errors import ConfigError
+
+    system, _ = _system(**{"predictor.kind": "learned"})
+    assert system.predictor.config.missing_depth == "drop"
+    system, _ = _system(**{"predictor.kind": "learned", "predictor.missing_depth": "far", "predictor.far_depth_m": 5.0})
+    assert (system.predictor.config.missing_depth, system.predictor.config.far_depth_m) == ("far", 5.0)
+    for key, bad in (("predictor.missing_depth", "fill"), ("predictor.far_depth_m", -1.0)):
+        with pytest.raises(ConfigError, match=key.split(".")[1]):
+            _system(**{key: bad})
+
+
 def test_snapshot_render_stage_switch_and_optimise_now():
     system, seq = _system(**{"optimiser.iterations": 0})
     for i in range(3):
