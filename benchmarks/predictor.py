@@ -33,6 +33,7 @@ from gs4.data import open_sequence, resize_frame
 from gs4.data.single import shared_single_frames
 from gs4.metrics import class_iou
 from gs4.models import BaselinePredictor, load_predictor
+from gs4.models.predictor import MISSING_DEPTH
 from gs4.train.predictor import PredictorDataConfig, build_scene, evaluate_frames, load_scene, scene_frame_pairs
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -93,7 +94,7 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--runtime", default="auto", choices=["auto", "torch", "onnxruntime"],
                     help="what runs the backbones (auto: ONNX Runtime on CPU when installed)")
-    ap.add_argument("--missing-depth", choices=["drop", "far"], default=None,
+    ap.add_argument("--missing-depth", choices=MISSING_DEPTH, default=None,
                     help="cells without valid depth (PredictorConfig.missing_depth; default: the checkpoint's)")
     ap.add_argument("--per-class", action="store_true", help="per-class pixel counts and IoU of the learned model (synthetic)")
     args = ap.parse_args()

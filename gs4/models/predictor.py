@@ -57,6 +57,10 @@ _GEO = {"dxy": slice(0, 2), "dz": slice(2, 3), "drgb": slice(3, 6), "scale": sli
 _GEO_DIM = 14
 
 
+#: What a Gaussian cell without valid depth becomes (``PredictorConfig.missing_depth``).
+MISSING_DEPTH = ("drop", "far")
+
+
 @dataclass
 class PredictorConfig:
     """Settings of the Gaussian Prediction Model (stored in every checkpoint)."""
@@ -267,7 +271,7 @@ class Predictor(_SemanticPath):
         if config.feature_dim % config.attn_heads:
             raise ConfigError(f"predictor.feature_dim = {config.feature_dim} must be divisible by attn_heads = {config.attn_heads}")
         check_class_logit_bias(config.class_logit_bias, config.num_classes)
-        if config.missing_depth not in ("drop", "far"):
+        if config.missing_depth not in MISSING_DEPTH:
             raise ConfigError(f"predictor.missing_depth = {config.missing_depth!r}: expected 'drop' or 'far'")
         if not config.far_depth_m > 0.0:
             raise ConfigError(f"predictor.far_depth_m = {config.far_depth_m}: expected a depth in metres > 0")
@@ -373,7 +377,8 @@ class Predictor(_SemanticPath):
         fx = K[:, 0, 0, None, None]
         log_r0 = torch.log((cfg.radius_factor * stride * z0.clamp_min(1e-3)) / fx)  # [B, h, w]
         log_scales = log_r0[..., None] + geo[..., _GEO["scale"]]
-        q_cam = geo[..., _GEO["quat"]] + torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device, dtype=x.dtype)
+        q_identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device, dtype=x.dtype)
+        q_cam = geo[..., _GEO["quat"]] + q_identity
         q_cam = q_cam / q_cam.norm(dim=-1, keepdim=True).clamp_min(1e-8)
         quats = _rotate_quats(T_world_camera, q_cam)
         logit0 = math.log(cfg.init_opacity / (1.0 - cfg.init_opacity))
@@ -390,7 +395,7 @@ class Predictor(_SemanticPath):
                 means = torch.where(f3, backproject_tokens(base.u, base.v, zf, K, T_world_camera), means)
                 log_far = torch.log((cfg.radius_factor * stride * zf) / fx)
                 log_scales = torch.where(f3, log_far[..., None].expand_as(log_scales), log_scales)
-                quats = torch.where(f3, torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device, dtype=x.dtype).expand_as(quats), quats)
+                quats = torch.where(f3, q_identity.expand_as(quats), quats)
                 colors = torch.where(f3, base.color, colors)
                 opacity_logits = torch.where(far, torch.full_like(opacity_logits, logit0), opacity_logits)
                 valid = valid | far

@@ -46,8 +46,6 @@ class PredictorRunConfig:
     far_depth_m: float | None = None
 
     def __post_init__(self) -> None:
-        if self.missing_depth is not None and self.missing_depth not in ("drop", "far"):
-            raise ConfigError(f"predictor.missing_depth: expected 'drop', 'far' or null, got {self.missing_depth!r}")
         if self.far_depth_m is not None and not self.far_depth_m > 0.0:
             raise ConfigError(f"predictor.far_depth_m: expected a depth in metres > 0 or null, got {self.far_depth_m}")
         if self.semantic_scale is not None and not 0.0 < self.semantic_scale <= 1.0:

@@ -697,13 +697,12 @@ class Open3DTracker(Tracker):
             timings["total"] = time.perf_counter() - t_start
             return TrackResult(T0.copy(), True, f"frame {i}: first frame, keyframe 0", True, timings=timings, frame_index=i, fitness=1.0)
 
-        # Constant-velocity prediction from the last good frame.
-        T_world_prev = self._pose_of(self._last_good)
-        T_world_pred = T_world_prev @ (self._velocity if self._velocity_valid else np.eye(4))
+        # Constant-velocity prediction from the last good frame, used relative to the keyframe.
+        predicted_motion = self._velocity if self._velocity_valid else np.eye(4)
         t0 = time.perf_counter()
         kf_pos = len(self._keyframes) - 1
         kf = self._keyframes[kf_pos]
-        reg = self._track(view, kf.view, np.linalg.inv(kf.T_world_camera) @ T_world_pred)
+        reg = self._track(view, kf.view, np.linalg.inv(kf.T_world_camera) @ (self._pose_of(self._last_good) @ predicted_motion))
         messages: list[str] = []
         loops: list[tuple[int, int]] = []
         before = {kf.frame_index: kf.T_world_camera for kf in self._keyframes}
@@ -715,7 +714,7 @@ class Open3DTracker(Tracker):
         # inline and background search see the same numbers (the odometry above used only
         # keyframe-relative ones).
         T_world_prev = self._pose_of(self._last_good)
-        T_world_pred = T_world_prev @ (self._velocity if self._velocity_valid else np.eye(4))
+        T_world_pred = T_world_prev @ predicted_motion
         promoted = recovered = False
         if not reg.ok and self._lost_streak == 0 and self._last_good != kf.frame_index:
             # Lost the keyframe: fall back to the previous frame and make it the keyframe.

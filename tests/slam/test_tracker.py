@@ -25,6 +25,11 @@ def icl_frames(shared_data):
     return [seq[i] for i in range(30)]
 
 
+def _walk(frames: list) -> list:
+    """The frames out and back again (new indices), so that the way back closes loops."""
+    return frames + [dataclasses.replace(f, index=len(frames) + k) for k, f in enumerate(reversed(frames))]
+
+
 def _ate_cm(tracker, frames) -> float:
     traj = tracker.trajectory()
     idx = sorted(traj)
@@ -64,7 +69,7 @@ def test_open3d_is_not_worse_than_holding_still(icl_frames):
 
 def test_revisit_closes_a_loop_and_reports_corrections(icl_frames):
     """Walk 0..29 and back 29..0 (as new frames): returning keyframes close loops."""
-    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    walk = _walk(icl_frames)
     tracker = make_tracker(TrackerConfig())
     results = [tracker.track(f) for f in walk]
     assert all(r.ok for r in results), [r.message for r in results if not r.ok]
@@ -94,7 +99,7 @@ def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_fram
     """With loop_skip_linked = 3 no loop edge joins a keyframe to a keyframe that one of its 3
     predecessors already had an edge with (when the edge was added); with 0 such edges exist on
     the revisit walk. Both close the loop and stay accurate."""
-    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    walk = _walk(icl_frames)
     cfg = TrackerConfig()
     assert cfg.loop_skip_linked == 3
     redundant = {}
@@ -113,11 +118,6 @@ def test_loop_candidates_already_linked_to_recent_keyframes_are_skipped(icl_fram
             count += any({a.source, a.target} & recent and e.target in (a.source, a.target) for a in tracker._edges[:k])
         redundant[skip] = count
     assert redundant[3] == 0 and redundant[0] > 0, redundant
-
-
-def _walk(frames: list) -> list:
-    """The frames out and back again (new indices), so that the way back closes loops."""
-    return frames + [dataclasses.replace(f, index=len(frames) + k) for k, f in enumerate(reversed(frames))]
 
 
 def _scripted_registration(monkeypatch, frames: list):
@@ -274,7 +274,7 @@ def test_subsampled_registration_agrees_with_full_resolution(icl_frames):
 def test_scaled_tracking_with_cooldown_closes_fewer_loops_and_stays_accurate(icl_frames):
     """track_scale / keyframe_scale 2 with full-resolution edge refinement tracks the revisit
     walk, and a long loop cooldown leaves exactly one keyframe that closes loops."""
-    walk = icl_frames + [dataclasses.replace(f, index=len(icl_frames) + k) for k, f in enumerate(reversed(icl_frames))]
+    walk = _walk(icl_frames)
     cfg = TrackerConfig(track_scale=2, keyframe_scale=2, edge_refine_iterations=(2,), loop_cooldown_keyframes=1000)
     tracker = make_tracker(cfg)
     results = [tracker.track(f) for f in walk]
