@@ -13,6 +13,7 @@ import torch
 
 FLOAT_FIELDS = ("means", "log_scales", "quats", "opacity_logits", "colors", "sem_logits", "features")
 INT_FIELDS = ("refine_count", "frame_id")
+BOOL_FIELDS = ("measured",)
 
 
 @dataclass
@@ -21,7 +22,10 @@ class Gaussians:
 
     means [N, 3] world metres; log_scales [N, 3]; quats [N, 4] wxyz; opacity_logits [N];
     colors [N, 3] in [0, 1]; sem_logits [N, C]; features [N, F]; refine_count [N] int64
-    (times refined); frame_id [N] int64 (frame that created each Gaussian).
+    (times refined); frame_id [N] int64 (frame that created each Gaussian); measured [N]
+    bool: the centre comes from a depth measurement (False for the stand-ins the predictor
+    can put far along the ray of a cell without depth, ``PredictorConfig.missing_depth``:
+    they render, but are not geometry). None = all measured.
     """
 
     means: torch.Tensor
@@ -33,9 +37,14 @@ class Gaussians:
     features: torch.Tensor
     refine_count: torch.Tensor
     frame_id: torch.Tensor
+    measured: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         n = self.means.shape[0]
+        if self.measured is None:
+            self.measured = torch.ones(n, dtype=torch.bool, device=self.means.device)
+        if self.measured.dtype != torch.bool:
+            raise ValueError(f"Gaussians.measured: expected dtype bool, got {self.measured.dtype}")
         expect = {
             "means": (n, 3),
             "log_scales": (n, 3),
@@ -44,6 +53,7 @@ class Gaussians:
             "colors": (n, 3),
             "refine_count": (n,),
             "frame_id": (n,),
+            "measured": (n,),
         }
         for name, shape in expect.items():
             t = getattr(self, name)
@@ -85,7 +95,8 @@ class Gaussians:
     def empty(num_classes: int, feature_dim: int, device=None, dtype=torch.float32) -> "Gaussians":
         f = lambda *s: torch.zeros(*s, device=device, dtype=dtype)  # noqa: E731
         i = lambda *s: torch.zeros(*s, device=device, dtype=torch.int64)  # noqa: E731
-        return Gaussians(f(0, 3), f(0, 3), f(0, 4), f(0), f(0, 3), f(0, num_classes), f(0, feature_dim), i(0), i(0))
+        return Gaussians(f(0, 3), f(0, 3), f(0, 4), f(0), f(0, 3), f(0, num_classes), f(0, feature_dim), i(0), i(0),
+                         torch.zeros(0, device=device, dtype=torch.bool))
 
     def map_tensors(self, fn) -> "Gaussians":
         return Gaussians(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})

@@ -52,6 +52,29 @@ def test_map_update_keep_and_view_is_not_a_copy():
     torch.testing.assert_close(m.view().means, before)
 
 
+def test_measured_defaults_to_true_and_follows_every_row_operation():
+    g = _make(6)
+    assert g.measured.dtype == torch.bool and bool(g.measured.all())
+    flagged = Gaussians(**{**g.__dict__, "measured": torch.tensor([True, False, True, False, False, True])})
+    m = GaussianMap(num_classes=4, feature_dim=5, capacity=4)
+    m.append(_make(3, frame=1))
+    m.append(flagged)  # grows the storage
+    assert m.view().measured.tolist() == [True] * 3 + flagged.measured.tolist()
+    m.update(torch.tensor([0]), flagged.select(torch.tensor([1])))
+    assert m.view().measured.tolist()[:3] == [False, True, True]
+    keep = torch.tensor([True, True, False, True, True, True, False, True, True])
+    expected = m.view().measured[keep].tolist()
+    m.keep(keep)
+    assert m.view().measured.tolist() == expected
+    assert Gaussians.cat([flagged, g]).measured.tolist() == flagged.measured.tolist() + [True] * 6
+    try:
+        Gaussians(**{**g.__dict__, "measured": torch.ones(6)})
+    except ValueError as e:
+        assert "measured" in str(e) and "bool" in str(e)
+    else:
+        raise AssertionError("a float measured field was accepted")
+
+
 def test_gaussians_shape_checks():
     g = _make(3)
     try:

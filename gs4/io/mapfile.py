@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from gs4.errors import CheckpointError, GS4Error
-from gs4.gaussians import FLOAT_FIELDS, INT_FIELDS, Gaussians, GaussianMap
+from gs4.gaussians import BOOL_FIELDS, FLOAT_FIELDS, INT_FIELDS, Gaussians, GaussianMap
 from gs4.io._atomic import atomic_write
 
 __all__ = ["MAP_FORMAT", "MAP_VERSION", "save_map", "load_map", "encode_trajectory", "decode_trajectory"]
@@ -113,8 +113,12 @@ def load_map(
     for k in INT_FIELDS:
         if tensors[k].dtype != torch.int64:
             raise CheckpointError(f"{p}: field {k} has dtype {tensors[k].dtype}; expected int64")
+    # ``measured`` came after version 1's first files; a file without it has only measured Gaussians.
+    for k in BOOL_FIELDS:
+        if k in tensors and not (isinstance(tensors[k], torch.Tensor) and tensors[k].dtype == torch.bool):
+            raise CheckpointError(f"{p}: field {k} is {getattr(tensors[k], 'dtype', type(tensors[k]).__name__)}; expected a bool tensor")
     try:
-        g = Gaussians(**{k: tensors[k] for k in wanted})
+        g = Gaussians(**{k: tensors[k] for k in wanted}, **{k: tensors[k] for k in BOOL_FIELDS if k in tensors})
     except ValueError as exc:
         raise CheckpointError(f"{p}: inconsistent Gaussian fields: {exc}") from exc
     if num_classes is not None and g.num_classes != num_classes:

@@ -149,7 +149,9 @@ class PredictionBatch:
 
     means [B, T, 3] world; log_scales [B, T, 3]; quats [B, T, 4] wxyz (normalised);
     opacity_logits [B, T]; colors [B, T, 3]; sem_logits [B, T, C]; features [B, T, F];
-    valid [B, T] bool (tokens with valid depth); grid (h, w); stride S. With a
+    valid [B, T] bool (tokens that make a Gaussian); measured [B, T] bool (tokens placed from
+    valid depth: ``valid`` without the far stand-ins of ``missing_depth="far"``; None = valid);
+    grid (h, w); stride S. With a
     subdividing model the "tokens" here are the sub-cells: grid (g h, g w), stride S / g.
     """
 
@@ -163,6 +165,7 @@ class PredictionBatch:
     valid: torch.Tensor
     grid: tuple[int, int]
     stride: int
+    measured: torch.Tensor | None = None
 
     def gaussians(self, b: int, frame_id: int = 0) -> Gaussians:
         """The valid tokens of sample b as the project's container (keeps autograd)."""
@@ -179,6 +182,7 @@ class PredictionBatch:
             features=self.features[b][m],
             refine_count=torch.zeros(n, dtype=torch.int64, device=dev),
             frame_id=torch.full((n,), int(frame_id), dtype=torch.int64, device=dev),
+            measured=self.measured[b][m] if self.measured is not None else None,
         )
 
 
@@ -384,7 +388,7 @@ class Predictor(_SemanticPath):
         logit0 = math.log(cfg.init_opacity / (1.0 - cfg.init_opacity))
         colors = (base.color + geo[..., _GEO["drgb"]]).clamp(0.0, 1.0)
         opacity_logits = logit0 + geo[..., 13]
-        valid = base.valid
+        valid = measured = base.valid
         if cfg.missing_depth == "far" and not self.training:
             H, W = image_hw if image_hw is not None else rgb.shape[2:]
             off = (stride - 1) / 2.0
@@ -411,6 +415,7 @@ class Predictor(_SemanticPath):
             valid=valid.reshape(B, T),
             grid=(h, w),
             stride=stride,
+            measured=measured.reshape(B, T),
         )
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T_world_camera: torch.Tensor,

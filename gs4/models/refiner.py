@@ -192,6 +192,7 @@ class GaussianRefinementNetwork(nn.Module):
             features=g.features + d_feat,
             refine_count=g.refine_count,
             frame_id=g.frame_id,
+            measured=g.measured,
         )
 
 

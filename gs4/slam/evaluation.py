@@ -117,7 +117,10 @@ def evaluate_run(system, sequence: Sequence, frame_indices: list[int], reference
         result[key] = None
     if geometry is not None and len(system.map):
         snap = system.snapshot()
+        # The geometry: opaque Gaussians placed from depth (not the far stand-ins for cells without it).
         keep = snap.opacities >= 0.5
+        if snap.measured is not None:
+            keep &= snap.measured
         pts = snap.means[keep]
         if len(pts):
             # the ground truth the evaluated frames observed (without ground-truth poses: the whole mesh), and the whole mesh

@@ -23,6 +23,7 @@ map consistent after a loop closure, to run before the few optimisation steps.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -368,6 +369,7 @@ def optimise(
             features=sub.features,
             refine_count=sub.refine_count,
             frame_id=sub.frame_id,
+            measured=sub.measured,
         )
         finite = all(torch.isfinite(getattr(new, n)).all() for n in ("means", "log_scales", "quats", "opacity_logits", "colors"))
         T_new = invert_se3(se3_exp(torch.cat([rho, omega], dim=1)) @ viewmats0).cpu().numpy()
@@ -426,5 +428,5 @@ def apply_pose_corrections(
     sub = g.select(rows)
     means = (D[:, :3, :3] @ sub.means[:, :, None])[:, :, 0] + D[:, :3, 3]
     quats = quat_multiply(rotmat_to_quat(D[:, :3, :3]), sub.quats)
-    gaussian_map.update(rows, Gaussians(means, sub.log_scales, quats, sub.opacity_logits, sub.colors, sub.sem_logits, sub.features, sub.refine_count, sub.frame_id))
+    gaussian_map.update(rows, dataclasses.replace(sub, means=means, quats=quats))
     return int(rows.numel())

@@ -74,6 +74,8 @@ class MapSnapshot:
     frame_id: np.ndarray  # [N] int64
     refine_count: np.ndarray  # [N] int64
     version: int
+    #: [N] bool: centres from a depth measurement (``Gaussians.measured``); None = all.
+    measured: np.ndarray | None = None
 
 
 @dataclass
@@ -404,6 +406,7 @@ class SLAMSystem:
                 frame_id=g.frame_id.cpu().numpy().astype(np.int64),
                 refine_count=g.refine_count.cpu().numpy().astype(np.int64),
                 version=self.map.version,
+                measured=g.measured.cpu().numpy().astype(bool),
             )
 
     @staticmethod

@@ -21,6 +21,7 @@ def random_gaussians(n=40, c=20, f=16, seed=0) -> Gaussians:
         features=torch.randn(n, f, generator=g),
         refine_count=torch.randint(0, 9, (n,), generator=g),
         frame_id=torch.randint(0, 100, (n,), generator=g),
+        measured=torch.rand(n, generator=g) < 0.7,
     )
 
 
@@ -49,6 +50,20 @@ def test_round_trip_is_exact(tmp_path):
     assert sorted(traj_back) == [0, 3, 10]
     for i in traj:
         np.testing.assert_array_equal(traj_back[i], traj[i])
+
+
+def test_a_file_without_the_measured_field_loads_as_all_measured(tmp_path):
+    g = random_gaussians()
+    save_map(tmp_path / "m.map", g, {})
+    payload = torch.load(tmp_path / "m.map", weights_only=True)
+    del payload["tensors"]["measured"]  # as written before the field existed
+    torch.save(payload, tmp_path / "old.map")
+    back, _ = load_map(tmp_path / "old.map")
+    assert back.measured.dtype == torch.bool and bool(back.measured.all()) and torch.equal(back.means, g.means)
+    payload["tensors"]["measured"] = torch.ones(len(g), dtype=torch.int64)
+    torch.save(payload, tmp_path / "bad.map")
+    with pytest.raises(CheckpointError, match="bad.map: field measured is torch.int64; expected a bool tensor"):
+        load_map(tmp_path / "bad.map")
 
 
 def test_saves_a_growing_map_and_checks_dimensions(tmp_path):

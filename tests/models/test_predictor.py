@@ -105,6 +105,9 @@ def test_far_missing_depth_fills_the_cells_without_depth(model):
     inside[: -(-60 // stride), : 96 // stride] = True
     assert torch.equal(far.valid[0], inside.reshape(-1))  # every cell of the image, no padding cell
     new = far.valid[0] & ~drop.valid[0]
+    assert torch.equal(far.measured, drop.valid) and torch.equal(drop.measured, drop.valid)
+    g = far.gaussians(0)
+    assert torch.equal(g.measured, drop.valid[0][far.valid[0]])  # the far stand-ins are not geometry
     assert int(new.sum()) == 8 * 3  # the left quarter (3 cell columns) of the 8 rows has no depth
     torch.testing.assert_close(far.means[0][drop.valid[0]], drop.means[0][drop.valid[0]])
     torch.testing.assert_close(far.colors[0][drop.valid[0]], drop.colors[0][drop.valid[0]])

@@ -148,12 +148,14 @@ def test_refiner_is_permutation_equivariant():
 def test_untrained_refiner_is_identity():
     model = GaussianRefinementNetwork(small_config())
     g = random_gaussians(40)
+    g.measured = torch.arange(40) % 4 > 0
     out = model(g, torch.zeros(40, dtype=torch.bool))
     unit = g.quats / g.quats.norm(dim=-1, keepdim=True)
     torch.testing.assert_close(out.quats, unit)
     for name in ("means", "log_scales", "opacity_logits", "colors", "sem_logits", "features"):
         torch.testing.assert_close(getattr(out, name), getattr(g, name))
     assert torch.equal(out.refine_count, g.refine_count) and torch.equal(out.frame_id, g.frame_id)
+    assert torch.equal(out.measured, g.measured)
 
 
 def test_refiner_trains_every_head():

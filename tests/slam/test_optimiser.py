@@ -109,6 +109,7 @@ def test_joint_optimisation_lowers_loss_and_moves_pose_toward_truth(scene, xi):
 def test_gaussian_only_mode_keeps_poses_and_updates_the_map(scene):
     g, targets = scene
     T_bad = np.stack([_perturb(t.T_world_camera, PERTURBATIONS[0]) for t in targets])
+    g = Gaussians(**{**g.__dict__, "measured": torch.arange(len(g)) % 3 > 0})
     m = _map(g)
     res = optimise(m, targets, T_bad, 3, OptimiserConfig(), optimise_poses=False)
     np.testing.assert_array_equal(res.T_world_cameras, T_bad)
@@ -121,6 +122,7 @@ def test_gaussian_only_mode_keeps_poses_and_updates_the_map(scene):
     # Semantics, features and bookkeeping are not touched.
     torch.testing.assert_close(after.sem_logits, g.sem_logits)
     torch.testing.assert_close(after.frame_id, g.frame_id)
+    assert torch.equal(after.measured, g.measured)
 
 
 def test_gaussians_outside_every_view_are_left_alone(scene):
@@ -174,6 +176,7 @@ def test_apply_pose_corrections_moves_gaussians_with_their_frame(scene):
     g, targets = scene
     g = g.clone()
     g.quats = torch.randn(len(g), 4, generator=torch.Generator().manual_seed(1))
+    g.measured = torch.arange(len(g)) % 2 == 0
     m = _map(g)
     f0, f1 = targets[0].index, targets[1].index
     T0, T1 = targets[0].T_world_camera, targets[1].T_world_camera
@@ -184,6 +187,7 @@ def test_apply_pose_corrections_moves_gaussians_with_their_frame(scene):
     after = m.view()
     torch.testing.assert_close(after.means[~sel], g.means[~sel])
     torch.testing.assert_close(after.quats[~sel], g.quats[~sel])
+    assert torch.equal(after.measured, g.measured)
     # Seen from the corrected camera, the corrected frame's Gaussians are where they were
     # seen from the old camera: same camera-frame centres and orientations.
     vm_new = invert_se3(torch.as_tensor(D @ T1))

@@ -81,6 +81,29 @@ def test_missing_depth_override():
             _system(**{key: bad})
 
 
+def test_far_stand_ins_render_but_are_not_reconstruction_geometry():
+    """With missing_depth = far the cells without depth become Gaussians flagged as not
+    measured: the snapshot says which, and the reconstruction metrics leave them out."""
+    from gs4.slam.evaluation import evaluate_run
+
+    overrides = {"predictor.kind": "learned", "predictor.missing_depth": "far", "optimiser.iterations": 0, "refine": False}
+    cfg = load_system_config(None, {"tracker.kind": "gt", "data.width": W, "data.height": H, **overrides})
+    seq = open_sequence("synthetic:seed=3,frames=6", width=W, height=H)
+    system = SLAMSystem(cfg, K=seq.K, width=seq.width, height=seq.height, class_names=seq.class_names)
+    for i in range(4):
+        system.step(seq[i])
+    snap = system.snapshot()
+    far = ~snap.measured
+    assert 0 < far.sum() < 0.2 * len(far)
+    cam = (snap.means[far] - seq[0].T_world_camera[:3, 3]) @ seq[0].T_world_camera[:3, :3]
+    assert np.all(cam[:, 2] > 7.0)  # far along the rays (8 m), the others are in the room
+    ref = {i: seq[i].T_world_camera for i in range(4)}
+    kept = evaluate_run(system, seq, list(range(4)), ref, every=2, samples=20_000)["reconstruction"]
+    system.map.view().measured[:] = True  # as if they were geometry
+    counted = evaluate_run(system, seq, list(range(4)), ref, every=2, samples=20_000)["reconstruction"]
+    assert kept["accuracy"] < 0.6 * counted["accuracy"] and kept["completion"] == counted["completion"]
+
+
 def test_snapshot_render_stage_switch_and_optimise_now():
     system, seq = _system(**{"optimiser.iterations": 0})
     for i in range(3):
