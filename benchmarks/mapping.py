@@ -122,7 +122,7 @@ def cmd_ablation(args: argparse.Namespace, predictor: Predictor, refiner: Gaussi
         n = min(args.frames or len(seq), len(seq))
         seq, poses = load_frames(seq, n)
         rows = {}
-        print(f"\n## {spec} ({n} frames, {args.width}x{args.height}, stage {args.stage}, every {args.every}th frame evaluated)")
+        print(f"\n## {spec} ({n} frames, {args.width}x{args.height}, stage {args.stage}, every {args.every}th frame evaluated, cells without depth: {args.missing_depth})")
         print("| setting | PSNR | SSIM | depth L1 (cm) | mIoU | Gaussians | s/frame mapping |")
         print("| --- | --- | --- | --- | --- | --- | --- |")
         for name, refine, prune in ABLATION:
@@ -253,6 +253,8 @@ def main() -> None:
     p.add_argument("--refine", action="store_true", help="oracle: map with refinement (default: prediction only)")
     p.add_argument("--predictor", default=None, help="predictor checkpoint (default: the shipped one)")
     p.add_argument("--refiner", default=None, help="refiner checkpoint (default: the shipped one)")
+    p.add_argument("--missing-depth", choices=("drop", "far"), default=None,
+                   help="cells without valid depth (predictor.missing_depth; default: the system's, static_configs/base.yaml)")
     p.add_argument("--map-size", type=int, default=100_000)
     p.add_argument("--warm-frames", type=int, default=40)
     p.add_argument("--repeats", type=int, default=5)
@@ -263,6 +265,11 @@ def main() -> None:
         args.data = ["synthetic:seed=1000000,frames=60", str(Path(__file__).resolve().parents[1].parent / "shared/data/icl_livingroom1_micro")]
     torch.set_num_threads(args.threads)
     predictor = load_predictor(args.predictor)
+    if args.missing_depth is None:
+        from gs4.slam.config import load_system_config
+
+        args.missing_depth = load_system_config(None).predictor.missing_depth or predictor.config.missing_depth
+    predictor.config.missing_depth = args.missing_depth
     refiner = load_refiner(args.refiner, feature_dim=predictor.feature_dim)
     result = {"ablation": cmd_ablation, "timing": cmd_timing, "oracle": cmd_oracle}[args.mode](args, predictor, refiner)
     if args.json:

@@ -69,10 +69,13 @@ def test_min_class_fraction_override():
 
 
 def test_missing_depth_override():
-    """predictor.missing_depth / far_depth_m: None keeps the checkpoint's (drop), a value sets it, a bad one is an error naming the key."""
+    """predictor.missing_depth / far_depth_m: base.yaml sets far, None keeps the checkpoint's (drop), a value sets it,
+    a bad one is an error naming the key."""
     from gs4.errors import ConfigError
 
     system, _ = _system(**{"predictor.kind": "learned"})
+    assert (system.predictor.config.missing_depth, system.predictor.config.far_depth_m) == ("far", 8.0)
+    system, _ = _system(**{"predictor.kind": "learned", "predictor.missing_depth": None})
     assert system.predictor.config.missing_depth == "drop"
     system, _ = _system(**{"predictor.kind": "learned", "predictor.missing_depth": "far", "predictor.far_depth_m": 5.0})
     assert (system.predictor.config.missing_depth, system.predictor.config.far_depth_m) == ("far", 5.0)
