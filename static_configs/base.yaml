@@ -7,7 +7,8 @@ mapper: gs4
 # The Gaussian Refinement Network is off by default: the shipped refiner (session 12) raises
 # PSNR on the three 60-frame validation sequences (+0.35 / +0.37 / +0.04 dB) but lowers it on
 # the held-out ones (synthetic 1000000: -0.17 dB, ICL: -0.67 dB; benchmarks/mapping.py,
-# docs/training/refiner.md). Turn it on with --refine or refine: true.
+# docs/training/refiner.md). With far Gaussians for cells without depth (below, session 16):
+# +0.23 / -0.31 dB, still a loss on ICL. Turn it on with --refine or refine: true.
 refine: false
 prune: true
 semantics: true

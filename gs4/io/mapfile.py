@@ -6,6 +6,8 @@ The file is a ``torch.save`` of a plain dict (loadable with ``weights_only=True`
      "tensors": {field name: CPU tensor, ...},   # all Gaussians fields
      "meta_json": "<json text>"}
 
+``measured`` (bool) may be absent: files written before the field existed hold only measured Gaussians.
+
 ``meta`` must be JSON-serialisable with string keys (so the round trip is exact): store
 the trajectory with :func:`encode_trajectory` and read it back with
 :func:`decode_trajectory`.

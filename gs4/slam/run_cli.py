@@ -211,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
     system = SLAMSystem(cfg, K=seq.K, width=seq.width, height=seq.height, class_names=seq.class_names)
 
     processed: list[int] = []
+    optimised_at: list[int] = []  # frames whose step ran the few-iteration optimisation
     reference: dict[int, np.ndarray] = {}
     timestamps: dict[int, float] = {}
     if args.resume:
@@ -245,6 +246,8 @@ def run(args: argparse.Namespace) -> int:
             if not res.tracking_ok:
                 lost.append(f"frame {i}: {res.tracker_message}")
             processed.append(i)
+            if res.optimised_iterations:
+                optimised_at.append(i)
             if n in (100, 500, 1000):
                 rss[str(n)] = _rss_mb()
             if args.checkpoint_every and n % args.checkpoint_every == 0:
@@ -295,6 +298,8 @@ def run(args: argparse.Namespace) -> int:
         "seconds_per_stage": seconds,
         "rss_mb": rss,
         "tracking_failures": lost,
+        "keyframes": [int(k) for k in system.keyframe_indices],
+        "optimised_at": optimised_at,
         "stopped": stop_error,
         "evaluated_frames": metrics.get("evaluated_frames", []),
         "per_frame": metrics.get("per_frame", []),

@@ -243,6 +243,8 @@ def test_gs4_run_writes_every_output(shared_data, tmp_path):
     for key in ("frames", "psnr", "ssim", "lpips", "depth_l1_cm", "miou_2d", "miou_3d", "ate_rmse_cm", "num_gaussians", "fps", "seconds_per_stage"):
         assert key in m, key
     assert m["frames"] == 6 and m["evaluated_frames"] == [0, 5] and m["psnr"] > 12
+    # no pose corrections with ground-truth poses: the optimisation ran exactly on the keyframes
+    assert m["keyframes"][0] == 0 and m["optimised_at"] == m["keyframes"]
     assert m["lpips"] is None and m["lpips_note"]
     assert len((out / "trajectory.txt").read_text().strip().splitlines()) == 7
 
