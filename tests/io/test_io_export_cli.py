@@ -41,6 +41,19 @@ def test_export_writes_both_plys(tmp_path, capsys):
     np.testing.assert_allclose(sem["f_dc_0"] * SH_C0 + 0.5, SCANNET20_PALETTE[labels, 0] / 255.0, atol=1e-6)
 
 
+def test_export_measured_only_leaves_out_the_far_stand_ins(tmp_path, capsys):
+    g = _gaussians()
+    g.measured = torch.arange(len(g)) % 3 != 0
+    save_map(tmp_path / "run.map", g, {})
+    assert main(["export", "--map", str(tmp_path / "run.map"), "--out", str(tmp_path / "all")]) == 0
+    assert main(["export", "--map", str(tmp_path / "run.map"), "--out", str(tmp_path / "geo"), "--measured-only"]) == 0
+    capsys.readouterr()
+    assert len(PlyData.read(str(tmp_path / "all" / "map.ply"))["vertex"].data) == len(g)
+    for name in ("map.ply", "map_semantic.ply"):
+        v = PlyData.read(str(tmp_path / "geo" / name))["vertex"].data
+        np.testing.assert_allclose(v["x"], g.means[g.measured, 0].numpy())
+
+
 def test_export_errors_are_one_line_and_nonzero(tmp_path, capsys):
     assert main(["export", "--map", str(tmp_path / "absent.map"), "--out", str(tmp_path / "o")]) != 0
     err = capsys.readouterr().err.strip()
