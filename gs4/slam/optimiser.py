@@ -23,9 +23,8 @@ map consistent after a loop closure, to run before the few optimisation steps.
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -428,5 +427,5 @@ def apply_pose_corrections(
     sub = g.select(rows)
     means = (D[:, :3, :3] @ sub.means[:, :, None])[:, :, 0] + D[:, :3, 3]
     quats = quat_multiply(rotmat_to_quat(D[:, :3, :3]), sub.quats)
-    gaussian_map.update(rows, dataclasses.replace(sub, means=means, quats=quats))
+    gaussian_map.update(rows, replace(sub, means=means, quats=quats))
     return int(rows.numel())
