@@ -90,7 +90,7 @@ def main() -> int:
         print(f"| {name} | {res} | {method} | {fmt(m['psnr'])} | {fmt(m['ssim'], 3)} | {fmt(m['depth_l1_cm'])} | {fmt(m['miou_2d'], 1)} | "
               f"{fmt(m['ate_rmse_cm'])} | {m['num_gaussians']} | {fmt(m['fps'])} |")
     if args.memory:
-        m = run_one(f"synthetic:seed=1000002,frames={args.memory}", "gs4-1it", "320x240", 0, out / f"memory_{args.memory}", args.tracker)
+        m = run_one(f"synthetic:seed=1000002,frames={args.memory}", "gs4-1it", "320x240", 0, out / f"memory_{args.memory}", args.tracker, args.set)
         if m:
             print(f"\nRSS over {args.memory} frames (MB): " + ", ".join(f"{k}: {fmt(v, 0)}" for k, v in m["rss_mb"].items())
                   + f"; Gaussians {m['num_gaussians']}; FPS {fmt(m['fps'])}")
