@@ -265,11 +265,14 @@ def main() -> None:
         args.data = ["synthetic:seed=1000000,frames=60", str(Path(__file__).resolve().parents[1].parent / "shared/data/icl_livingroom1_micro")]
     torch.set_num_threads(args.threads)
     predictor = load_predictor(args.predictor)
-    if args.missing_depth is None:
-        from gs4.slam.config import load_system_config
+    # the system's predictor overrides (static_configs/base.yaml), --missing-depth on top
+    from gs4.slam.config import load_system_config
 
-        args.missing_depth = load_system_config(None).predictor.missing_depth or predictor.config.missing_depth
-    predictor.config.missing_depth = args.missing_depth
+    run_cfg = load_system_config(None).predictor
+    if args.missing_depth is not None:
+        run_cfg.missing_depth = args.missing_depth
+    run_cfg.apply(predictor.config)
+    args.missing_depth = predictor.config.missing_depth
     refiner = load_refiner(args.refiner, feature_dim=predictor.feature_dim)
     result = {"ablation": cmd_ablation, "timing": cmd_timing, "oracle": cmd_oracle}[args.mode](args, predictor, refiner)
     if args.json:

@@ -57,6 +57,20 @@ class PredictorRunConfig:
         if self.min_class_fraction is not None and not 0.0 <= self.min_class_fraction < 1.0:
             raise ConfigError(f"predictor.min_class_fraction: expected a fraction in [0, 1) (0 = off) or null, got {self.min_class_fraction}")
 
+    def apply(self, config) -> None:
+        """Set the overrides that are not None on a loaded model's ``PredictorConfig`` (in place)."""
+        if self.semantic_scale is not None:
+            config.semantic_scale = float(self.semantic_scale)
+            config.semantic_width = 0
+        if self.semantic_width is not None:
+            config.semantic_width = int(self.semantic_width)
+        if self.min_class_fraction is not None:
+            config.min_class_fraction = float(self.min_class_fraction)
+        if self.missing_depth is not None:
+            config.missing_depth = self.missing_depth
+        if self.far_depth_m is not None:
+            config.far_depth_m = float(self.far_depth_m)
+
 
 @dataclass
 class RefinerRunConfig:

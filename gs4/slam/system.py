@@ -141,17 +141,7 @@ class SLAMSystem:
                 from gs4.models.predictor import load_predictor
 
                 self.predictor = load_predictor(cfg.predictor.checkpoint or None, device=self.device, runtime=cfg.predictor.runtime)
-                if cfg.predictor.semantic_scale is not None:
-                    self.predictor.config.semantic_scale = float(cfg.predictor.semantic_scale)
-                    self.predictor.config.semantic_width = 0
-                if cfg.predictor.semantic_width is not None:
-                    self.predictor.config.semantic_width = int(cfg.predictor.semantic_width)
-                if cfg.predictor.min_class_fraction is not None:
-                    self.predictor.config.min_class_fraction = float(cfg.predictor.min_class_fraction)
-                if cfg.predictor.missing_depth is not None:
-                    self.predictor.config.missing_depth = cfg.predictor.missing_depth
-                if cfg.predictor.far_depth_m is not None:
-                    self.predictor.config.far_depth_m = float(cfg.predictor.far_depth_m)
+                cfg.predictor.apply(self.predictor.config)
                 if tuple(self.predictor.config.class_names) != self.class_names:
                     raise GS4Error(
                         f"the predictor was trained for classes {self.predictor.config.class_names}, the data has {list(self.class_names)}"
