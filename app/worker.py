@@ -503,7 +503,8 @@ class SLAMWorker:
         if finished:
             self._playing = False
             self._pending_steps = 0
-            moved = system.finish()  # the last keyframe's loop-closure search, if it still runs
+            self._set_state(activity="finishing the sequence")
+            moved = system.finish()  # the last keyframe's loop-closure search and the final optimisation runs
             if len(moved):
                 self._dirty_chunks.update(self._index.chunks_of(moved).tolist())
                 self._poses_dirty = True

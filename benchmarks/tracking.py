@@ -127,9 +127,9 @@ def run_system(frames: list, cfg: TrackerConfig, iterations: int, predictor: str
     for f in frames:
         r = system.step(f)
         times.append(r.timings.get("tracking", 0.0))
-    t0 = time.perf_counter()
-    system.finish()
-    times[-1] += time.perf_counter() - t0
+    before = system.seconds["tracking"]
+    system.finish()  # its final optimisation runs are not tracking time
+    times[-1] += system.seconds["tracking"] - before
     info = {"keyframes": len(system.keyframe_indices), "gaussians": system.num_gaussians, "opt_s": round(system.seconds["optimisation"], 1)}
     return system.trajectory(), times, info
 

@@ -13,6 +13,9 @@ refine: false
 prune: true
 semantics: true
 optimise_on_keyframes: true
+# When the sequence ends, 4 more optimisation runs over the latest and the least recently
+# optimised keyframes (validation: +0.03 to +0.84 dB; README, "Final optimisation runs").
+final_optimise_runs: 4
 predictor:
   kind: learned
   checkpoint: ""

@@ -120,6 +120,14 @@ class SystemConfig:
     #: ... and at least every this many frames since the last run (0 = only on keyframes and
     #: corrections), so that a slow camera, which makes few keyframes, still gets its map optimised.
     optimise_every_frames: int = 0
+    #: Optimisation runs at the end of the sequence (``finish``), each of ``optimiser.iterations``
+    #: steps on the latest and the least recently optimised keyframes: the frames after the
+    #: last keyframe's run, and the keyframes optimised longest ago, get the map's last word.
+    #: Chosen on validation seeds 900010 / 11 / 12 (PSNR gain of 4 runs over none, dB):
+    #: 640x480, 30 frames, 5 iterations +0.18 / +0.84 / +0.21 (2 runs: +0.08 / +0.61 / +0.12);
+    #: 320x240, 60 frames, 5 iterations +0.03 / +0.56 / +0.58, 1 iteration +0.23 / +0.55 / +0.32.
+    #: Their time counts in the run's FPS.
+    final_optimise_runs: int = 4
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -134,6 +142,8 @@ class SystemConfig:
             raise ConfigError(f"stage: expected 2, 3 or 4, got {self.stage}")
         if self.optimise_every_frames < 0:
             raise ConfigError(f"optimise_every_frames: expected >= 0 (0 = off), got {self.optimise_every_frames}")
+        if self.final_optimise_runs < 0:
+            raise ConfigError(f"final_optimise_runs: expected >= 0 (0 = off), got {self.final_optimise_runs}")
         if self.num_threads < 1:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
         if self.eval.every < 1:

@@ -141,6 +141,31 @@ def test_optimise_every_frames_runs_the_optimisation_on_a_schedule():
         _system(optimise_every_frames=-1)
 
 
+def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
+    """finish() runs ``final_optimise_runs`` optimisations over the kept keyframes and reports what they changed."""
+    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 2})
+    for i in range(4):
+        assert system.step(seq[i]).optimised_iterations == 0
+    before = system.snapshot()
+    runs = system._optimisation_runs
+    changed = system.finish()
+    after = system.snapshot()
+    assert system._optimisation_runs == runs + 2
+    assert system.seconds["optimisation"] > 0
+    moved = np.any(before.rgb != after.rgb, axis=1) | np.any(before.means != after.means, axis=1)
+    assert moved.sum() > 0.5 * len(moved)
+    assert set(np.unique(after.frame_id[moved]).tolist()) <= set(changed.tolist())
+    # off, nothing changes at the end
+    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 0})
+    for i in range(4):
+        system.step(seq[i])
+    before = system.snapshot()
+    assert len(system.finish()) == 0
+    assert np.array_equal(before.rgb, system.snapshot().rgb)
+    with pytest.raises(Exception, match="final_optimise_runs"):
+        _system(final_optimise_runs=-1)
+
+
 def test_keyframes_are_kept_compact_for_the_optimisation():
     """Kept keyframes hold 8-bit colour and no labels (a quarter of a Frame's bytes) and come back as Frames."""
     from gs4.slam.system import _KeptFrame
