@@ -13,9 +13,10 @@ refine: false
 prune: true
 semantics: true
 optimise_on_keyframes: true
-# When the sequence ends, 4 more optimisation runs over the latest and the least recently
-# optimised keyframes (validation: +0.03 to +0.84 dB; README, "Final optimisation runs").
+# When the sequence ends, 4 more optimisation runs of optimiser.iterations steps over the latest
+# and the least recently optimised keyframes (README, "Final optimisation runs").
 final_optimise_runs: 4
+final_optimise_length: 1
 predictor:
   kind: learned
   checkpoint: ""

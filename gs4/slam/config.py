@@ -120,14 +120,17 @@ class SystemConfig:
     #: ... and at least every this many frames since the last run (0 = only on keyframes and
     #: corrections), so that a slow camera, which makes few keyframes, still gets its map optimised.
     optimise_every_frames: int = 0
-    #: Optimisation runs at the end of the sequence (``finish``), each of ``optimiser.iterations``
-    #: steps on the latest and the least recently optimised keyframes: the frames after the
-    #: last keyframe's run, and the keyframes optimised longest ago, get the map's last word.
-    #: Chosen on validation seeds 900010 / 11 / 12 (PSNR gain of 4 runs over none, dB):
-    #: 640x480, 30 frames, 5 iterations +0.18 / +0.84 / +0.21 (2 runs: +0.08 / +0.61 / +0.12);
-    #: 320x240, 60 frames, 5 iterations +0.03 / +0.56 / +0.58, 1 iteration +0.23 / +0.55 / +0.32.
-    #: Their time counts in the run's FPS.
+    #: Optimisation runs at the end of the sequence (``finish``) over the latest and the least
+    #: recently optimised keyframes and the last frame: the frames after the last keyframe's run,
+    #: and the keyframes optimised longest ago, get the map's last word. Each run takes
+    #: ``final_optimise_length`` x ``optimiser.iterations`` steps; their time counts in the FPS.
+    #: Chosen on validation seeds 900010 / 11 / 12 (PSNR gain over no final runs, dB; README,
+    #: "Final optimisation runs"): 4 runs of 1 x: 320x240, 60 frames, 5 iterations +0.03 / +0.56 /
+    #: +0.58, 1 iteration +0.23 / +0.55 / +0.32; 640x480, 30 frames, 5 iterations +0.18 / +0.84 /
+    #: +0.21. One run of 4 x: 320x240 +0.12 / +0.54 / +0.41 and +0.31 / +0.48 / +0.06 (5 / 1 it),
+    #: 640x480 +0.18 / +1.06 / +0.46, so static_configs/gs4_640x480.yaml takes that.
     final_optimise_runs: int = 4
+    final_optimise_length: int = 1
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -144,6 +147,8 @@ class SystemConfig:
             raise ConfigError(f"optimise_every_frames: expected >= 0 (0 = off), got {self.optimise_every_frames}")
         if self.final_optimise_runs < 0:
             raise ConfigError(f"final_optimise_runs: expected >= 0 (0 = off), got {self.final_optimise_runs}")
+        if self.final_optimise_length < 1:
+            raise ConfigError(f"final_optimise_length: expected >= 1 (steps per final run in multiples of optimiser.iterations), got {self.final_optimise_length}")
         if self.num_threads < 1:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
         if self.eval.every < 1:

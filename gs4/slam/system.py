@@ -310,8 +310,8 @@ class SLAMSystem:
         """End of the sequence: the tracker completes what is still pending (the open3d
         tracker's edge search for its last keyframe, and the pose-graph solve that calls
         for), Gaussians follow the keyframes it corrected, and ``final_optimise_runs`` runs of
-        the few-iteration optimisation (``opt_iterations`` steps each) go over the latest and
-        the least recently optimised keyframes. Returns the creating-frame ids of the
+        the optimisation (``final_optimise_length`` x ``opt_iterations`` steps each) go over the
+        latest and the least recently optimised keyframes. Returns the creating-frame ids of the
         Gaussians that changed [T] int64 (what a viewer must re-send)."""
         t0 = time.perf_counter()
         move = self.config.optimiser.move_gaussians_with_poses and len(self.map) > 0
@@ -321,7 +321,8 @@ class SLAMSystem:
         self.seconds["tracking"] += time.perf_counter() - t0
         if self.config.mapper == "gs4" and self.opt_iterations > 0 and len(self.map) and self._last_frame is not None:
             for _ in range(self.config.final_optimise_runs):
-                changed.append(np.asarray(self.optimise_now(self.opt_iterations).touched_frame_ids, np.int64))
+                report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations)
+                changed.append(np.asarray(report.touched_frame_ids, np.int64))
         return np.unique(np.concatenate(changed)).astype(np.int64)
 
     def _follow_pose_corrections(self, before: dict[int, np.ndarray]) -> np.ndarray:

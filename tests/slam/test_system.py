@@ -142,15 +142,18 @@ def test_optimise_every_frames_runs_the_optimisation_on_a_schedule():
 
 
 def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
-    """finish() runs ``final_optimise_runs`` optimisations over the kept keyframes and reports what they changed."""
-    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 2})
+    """finish() runs ``final_optimise_runs`` optimisations of ``final_optimise_length`` x iterations steps and reports what they changed."""
+    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 2, "final_optimise_length": 3})
     for i in range(4):
         assert system.step(seq[i]).optimised_iterations == 0
     before = system.snapshot()
     runs = system._optimisation_runs
+    steps = []
+    real = system.optimise_now
+    system.optimise_now = lambda n: (steps.append(n), real(n))[1]
     changed = system.finish()
     after = system.snapshot()
-    assert system._optimisation_runs == runs + 2
+    assert system._optimisation_runs == runs + 2 and steps == [6, 6]
     assert system.seconds["optimisation"] > 0
     moved = np.any(before.rgb != after.rgb, axis=1) | np.any(before.means != after.means, axis=1)
     assert moved.sum() > 0.5 * len(moved)
@@ -164,6 +167,8 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
     assert np.array_equal(before.rgb, system.snapshot().rgb)
     with pytest.raises(Exception, match="final_optimise_runs"):
         _system(final_optimise_runs=-1)
+    with pytest.raises(Exception, match="final_optimise_length"):
+        _system(final_optimise_length=0)
 
 
 def test_keyframes_are_kept_compact_for_the_optimisation():
