@@ -259,7 +259,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     if processed:
-        system.finish()  # the last keyframe's loop-closure search, if it still runs
+        n_failures = len(system.failures)
+        system.finish()  # the last keyframe's loop-closure search and the final optimisation runs
+        for msg in system.failures[n_failures:]:
+            print(f"gs4 run: warning: {msg}", file=sys.stderr)
     wall = time.perf_counter() - t_start
     rss["end"] = _rss_mb()
 

@@ -321,7 +321,11 @@ class SLAMSystem:
         self.seconds["tracking"] += time.perf_counter() - t0
         if self.config.mapper == "gs4" and self.opt_iterations > 0 and len(self.map) and self._last_frame is not None:
             for _ in range(self.config.final_optimise_runs):
-                report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations)
+                try:
+                    report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations)
+                except TrackingError as exc:  # the optimiser left the map as it was: keep it, note why
+                    self.failures.append(f"final optimisation stopped: {exc}")
+                    break
                 changed.append(np.asarray(report.touched_frame_ids, np.int64))
         return np.unique(np.concatenate(changed)).astype(np.int64)
 

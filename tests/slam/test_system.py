@@ -165,6 +165,13 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
     before = system.snapshot()
     assert len(system.finish()) == 0
     assert np.array_equal(before.rgb, system.snapshot().rgb)
+    # a failed final run keeps the map as it was and is noted, not raised
+    from gs4.errors import TrackingError
+
+    system.optimise_now = lambda n: (_ for _ in ()).throw(TrackingError("optimise: the loss became non-finite"))
+    system.config.final_optimise_runs = 2
+    assert len(system.finish()) == 0 and np.array_equal(before.rgb, system.snapshot().rgb)
+    assert system.failures[-1] == "final optimisation stopped: optimise: the loss became non-finite"
     with pytest.raises(Exception, match="final_optimise_runs"):
         _system(final_optimise_runs=-1)
     with pytest.raises(Exception, match="final_optimise_length"):
