@@ -319,7 +319,7 @@ class SLAMSystem:
         corrections = self.tracker.finish()
         changed = [self._follow_pose_corrections(before) if corrections and move else np.zeros(0, np.int64)]
         self.seconds["tracking"] += time.perf_counter() - t0
-        if self.config.mapper == "gs4" and self.opt_iterations > 0 and len(self.map) and self._last_frame is not None:
+        if self.config.mapper == "gs4" and self.opt_iterations > 0:  # optimise_now skips an empty map itself
             for _ in range(self.config.final_optimise_runs):
                 try:
                     report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations)
