@@ -20,13 +20,14 @@ import torch
 
 from gs4.data import open_sequence
 from gs4.data.synthetic.sensor import motion_blur
+from gs4.metrics import ssim
 from gs4.models._stem_kernel import depth_stem_input
 from gs4.render import rasterize
 
 
 def compile_kernels() -> float:
     """Run every numba kernel once (rasteriser forward and backward, the depth-stem input,
-    the synthetic scene renderer) on a tiny input, so that numba compiles and caches it.
+    the synthetic scene renderer, SSIM) on a tiny input, so that numba compiles and caches it.
     Returns the seconds it took."""
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(0)
@@ -43,6 +44,9 @@ def compile_kernels() -> float:
     depth_stem_input(torch.full((1, 24, 32), 2.0).numpy(), K.numpy())
     open_sequence("synthetic:seed=0,frames=2,noise=1", width=32, height=24)[1]  # noise=1: the sensor model too
     motion_blur(np.zeros((4, 4, 3), np.float32), np.zeros((4, 4, 2), np.float32), taps=2)  # streaks that small skip it above
+    img = torch.rand(1, 12, 12, 3, generator=gen)
+    pred = img.clone().requires_grad_()
+    (ssim(pred, img, padding="same").sum() + ssim(img, img).sum()).backward()  # the SSIM loss and the metric
     return time.perf_counter() - t0
 
 

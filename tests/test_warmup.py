@@ -33,7 +33,9 @@ def test_warmup_compiles_every_numba_kernel():
         for p in PKG.rglob("*.py")
         if "@njit" in p.read_text() or "@nb.njit" in p.read_text()
     )
-    assert modules == ["gs4.data.synthetic.kernels", "gs4.models._stem_kernel", "gs4.render._kernels", "gs4.render._project_kernels"]
+    assert modules == [
+        "gs4.data.synthetic.kernels", "gs4.metrics._ssim_kernel", "gs4.models._stem_kernel", "gs4.render._kernels", "gs4.render._project_kernels",
+    ]
     out = subprocess.run([sys.executable, "-c", CHECK.format(modules=modules)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "MISSING []" in out.stdout, out.stdout

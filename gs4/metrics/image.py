@@ -79,7 +79,10 @@ def ssim(
     padding but then averages only over this same interior. Needs H, W >= 11.
     padding="same": zero padding of 5 pixels, one map value per pixel, as the 3DGS
     training loss does; use it as a loss on small crops.
-    Differentiable w.r.t. pred and gt.
+    Differentiable w.r.t. pred and gt (once, on CPU). On CPU (float32 / float64) the moments
+    are filtered by OpenCV and the map is one numba pass (gs4/metrics/_ssim_kernel.py, 2-3x
+    faster); elsewhere torch's depthwise conv2d. The two agree to float rounding, values and
+    gradients (tests/metrics/test_metrics_image.py).
     """
     if pred.ndim != 4:
         raise MetricInputError(f"ssim: pred must have shape [B, H, W, D], got {list(pred.shape)}")
@@ -91,6 +94,20 @@ def ssim(
     b, h, w, d = pred.shape
     if padding == "valid" and (h < SSIM_WINDOW or w < SSIM_WINDOW):
         raise MetricInputError(f"ssim: images of {w}x{h} are smaller than the {SSIM_WINDOW}x{SSIM_WINDOW} window (padding='valid')")
+    pad = SSIM_WINDOW // 2
+    y = gt.to(pred.dtype)
+    if pred.device.type == "cpu" and pred.dtype in (torch.float32, torch.float64):
+        from gs4.metrics._ssim_kernel import SSIMCPU
+
+        c1, c2 = (SSIM_K1 * data_range) ** 2, (SSIM_K2 * data_range) ** 2
+        taps = gaussian_window_1d(dtype=torch.float64)
+        return SSIMCPU.apply(pred.contiguous(), y.contiguous(), taps, pad if padding == "valid" else 0, c1, c2)
+    return _ssim_torch(pred, y, padding, data_range)
+
+
+def _ssim_torch(pred: torch.Tensor, gt: torch.Tensor, padding: str, data_range: float) -> torch.Tensor:
+    """:func:`ssim` with torch ops only (any device): depthwise conv2d for the window. [B, H, W, D] -> [B]."""
+    d = pred.shape[-1]
     x = pred.permute(0, 3, 1, 2)  # [B, D, H, W]
     y = gt.permute(0, 3, 1, 2).to(x.dtype)
     stack = torch.cat([x, y, x * x, y * y, x * y], dim=1)  # [B, 5D, H, W]

@@ -61,9 +61,36 @@ def test_ssim_is_differentiable():
     pred, gt = _image_pair(1, 12, 13, noise=0.1)
     pred = pred.clone().requires_grad_(True)
     assert torch.autograd.gradcheck(lambda p: ssim(p, gt), (pred,), eps=1e-6, atol=1e-5)
+    # both inputs, both paddings, through the CPU kernel's own backward (finite differences)
+    for padding in ("valid", "same"):
+        p2, g2 = _image_pair(2, 14, 12, noise=0.1, seed=3)
+        p2.requires_grad_(True)
+        g2.requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda a, b: ssim(a, b, padding=padding), (p2, g2), eps=1e-6, atol=1e-5)
     loss = 1 - ssim(pred, gt, padding="same").mean()
     loss.backward()
     assert torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("padding", ["valid", "same"])
+@pytest.mark.parametrize("channels", [1, 3])
+def test_ssim_cpu_kernel_matches_the_torch_implementation(padding, channels):
+    # the CPU path (OpenCV filter + numba map, own backward) against plain torch conv2d + autograd
+    pred, gt = _image_pair(3, 41, 57, dtype=torch.float32, noise=0.1, seed=5)
+    pred, gt = pred[..., :channels].contiguous(), gt[..., :channels].contiguous()
+    weights = torch.tensor([0.3, -1.0, 2.0])
+    grads = []
+    for fn in (lambda a, b: ssim(a, b, padding=padding), lambda a, b: image_metrics._ssim_torch(a, b, padding, 1.0)):
+        a, b = pred.clone().requires_grad_(True), gt.clone().requires_grad_(True)
+        value = fn(a, b)
+        (value * weights).sum().backward()
+        grads.append((value.detach(), a.grad, b.grad))
+    (v0, ga0, gb0), (v1, ga1, gb1) = grads
+    torch.testing.assert_close(v0, v1, atol=1e-6, rtol=1e-5)
+    scale = float(ga1.abs().max())
+    assert scale > 0 and float(gb1.abs().max()) > 0
+    torch.testing.assert_close(ga0, ga1, atol=1e-5 * scale, rtol=1e-4)
+    torch.testing.assert_close(gb0, gb1, atol=1e-5 * scale, rtol=1e-4)
 
 
 def test_ssim_rejects_bad_input():
