@@ -2,7 +2,9 @@
 
 Part 1, time: one iteration over k = 4 views at 320x240 with ~100k Gaussians (a map
 back-projected from ICL frames at their reference poses, one isotropic Gaussian per
-second pixel), mean and best of several runs, split into render / backward / Adam step.
+second pixel), mean and best of several runs, split into render / backward / Adam step;
+then the loss's SSIM term alone (forward + backward over the same views), the CPU kernel
+against plain torch ops.
 
 Part 2, quality: the SLAM system (open3d tracker, predictor, mapper, no optimisation)
 builds a map over a sequence; then, from that final state, the on-demand optimisation
@@ -91,6 +93,27 @@ def part_timing(args) -> None:
     print(f"iteration total  mean {tot.mean():.3f} s  best {tot.min():.3f} s   "
           f"(render {np.mean([r['render'] for r in rows]):.3f}, backward {np.mean([r['backward'] for r in rows]):.3f}, "
           f"step {np.mean([r['step'] for r in rows]):.3f})", flush=True)
+    loss_timing(views, args.repeats)
+
+
+def loss_timing(views: list, repeats: int) -> None:
+    """The loss's SSIM term, forward + backward over the views: the CPU kernel (OpenCV filter +
+    numba map, session 18) against plain torch ops (depthwise conv2d + autograd, before)."""
+    from gs4.metrics import image as image_metrics
+    from gs4.metrics import ssim
+
+    gt = torch.as_tensor(np.stack([f.rgb for f in views]))  # [V, H, W, 3]
+    pred0 = (gt + 0.05 * torch.randn(gt.shape, generator=torch.Generator().manual_seed(0))).clamp(0, 1)
+    impls = {"cpu kernel": lambda p: ssim(p, gt, padding="same"), "torch": lambda p: image_metrics._ssim_torch(p, gt, "same", 1.0)}
+    for name, fn in impls.items():
+        times = []
+        for _ in range(repeats + 1):
+            pred = pred0.clone().requires_grad_(True)
+            t0 = time.perf_counter()
+            (1.0 - fn(pred).mean()).backward()
+            times.append(time.perf_counter() - t0)
+        times = np.array(times[1:])  # the first compiles / warms up
+        print(f"SSIM loss fwd+bwd, {len(views)} views ({name:10s})  mean {times.mean():.3f} s  best {times.min():.3f} s", flush=True)
 
 
 def render_metrics(m: GaussianMap, frames: list, Ts: np.ndarray) -> tuple[float, float]:
