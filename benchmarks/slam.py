@@ -6,6 +6,7 @@ Runs ``gs4 run`` for each (sequence, resolution, method) and prints PSNR, SSIM, 
 
     python benchmarks/slam.py                       # held-out synthetic + ICL, 320x240
     python benchmarks/slam.py --resolutions 320x240 640x480 --frames 60
+    python benchmarks/slam.py --resolutions 640x480 --config static_configs/gs4_640x480.yaml
     python benchmarks/slam.py --memory 1000          # RSS at 100 / 500 / 1000 frames
 
 Each run's outputs stay under --out (metrics.json, plots, PLYs).
@@ -29,10 +30,12 @@ METHODS = {
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-def run_one(data: str, method: str, res: str, frames: int, out: Path, tracker: str, overrides: list[str] = ()) -> dict:
+def run_one(data: str, method: str, res: str, frames: int, out: Path, tracker: str, overrides: list[str] = (), config: str | None = None) -> dict:
     w, h = res.split("x")
     cmd = [sys.executable, "-m", "gs4.cli", "run", "--data", data, "--width", w, "--height", h, "--tracker", tracker,
            "--out", str(out), "--quiet", "--checkpoint-every", "0", *METHODS[method]]
+    if config:
+        cmd += ["--config", config]
     for item in overrides:
         cmd += ["--set", item]
     if frames:
@@ -60,6 +63,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=0, help="frames per sequence (0 = all)")
     ap.add_argument("--tracker", default="open3d", choices=("open3d", "gt"))
     ap.add_argument("--out", default="runs/bench_slam")
+    ap.add_argument("--config", default=None, help="system config for every run (default static_configs/base.yaml)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override passed to every gs4 run, e.g. --set tracker.edge_search=inline (repeatable)")
     ap.add_argument("--memory", type=int, default=0, help="also run GS4 over a synthetic sequence of this many frames and print RSS")
@@ -71,7 +75,7 @@ def main() -> int:
             results = {}
             for method in args.methods:
                 tag = f"{Path(data).name if '/' in data else data.replace(':', '_').replace(',', '_')}_{res}_{method}"
-                m = run_one(data, method, res, args.frames, out / tag, args.tracker, args.set)
+                m = run_one(data, method, res, args.frames, out / tag, args.tracker, args.set, args.config)
                 if m:
                     results[method] = m
                     rows.append((data, res, method, m))
@@ -90,7 +94,7 @@ def main() -> int:
         print(f"| {name} | {res} | {method} | {fmt(m['psnr'])} | {fmt(m['ssim'], 3)} | {fmt(m['depth_l1_cm'])} | {fmt(m['miou_2d'], 1)} | "
               f"{fmt(m['ate_rmse_cm'])} | {m['num_gaussians']} | {fmt(m['fps'])} |")
     if args.memory:
-        m = run_one(f"synthetic:seed=1000002,frames={args.memory}", "gs4-1it", "320x240", 0, out / f"memory_{args.memory}", args.tracker, args.set)
+        m = run_one(f"synthetic:seed=1000002,frames={args.memory}", "gs4-1it", "320x240", 0, out / f"memory_{args.memory}", args.tracker, args.set, args.config)
         if m:
             print(f"\nRSS over {args.memory} frames (MB): " + ", ".join(f"{k}: {fmt(v, 0)}" for k, v in m["rss_mb"].items())
                   + f"; Gaussians {m['num_gaussians']}; FPS {fmt(m['fps'])}")
