@@ -135,6 +135,9 @@ class SSIMCPU(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, y: torch.Tensor, taps: torch.Tensor, pad: int, c1: float, c2: float) -> torch.Tensor:
+        from gs4.render.cpu import _set_threads
+
+        _set_threads()  # numba's threads follow torch's, as in the rasteriser
         xn = np.ascontiguousarray(x.detach().numpy())
         yn = np.ascontiguousarray(y.detach().numpy())
         tn = taps.detach().numpy().astype(np.float64)
