@@ -17,6 +17,7 @@ optimise_on_keyframes: true
 # and the least recently optimised keyframes (README, "Final optimisation runs").
 final_optimise_runs: 4
 final_optimise_length: 1
+final_optimise_views_per_step: 0   # 0: every view at every step (optimiser.views_per_step)
 predictor:
   kind: learned
   checkpoint: ""

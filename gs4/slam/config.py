@@ -131,6 +131,11 @@ class SystemConfig:
     #: 640x480 +0.18 / +1.06 / +0.46, so static_configs/gs4_640x480.yaml takes that.
     final_optimise_runs: int = 4
     final_optimise_length: int = 1
+    #: Views rendered per step of the final runs (0: ``optimiser.views_per_step``). A long final
+    #: run over few views per step costs what short ones over all views do: 640x480 validation,
+    #: one run of 8 x over 3 views per step +0.04 / +0.15 / +0.15 dB over 4 x over all views
+    #: (static_configs/gs4_640x480.yaml).
+    final_optimise_views_per_step: int = 0
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -149,6 +154,8 @@ class SystemConfig:
             raise ConfigError(f"final_optimise_runs: expected >= 0 (0 = off), got {self.final_optimise_runs}")
         if self.final_optimise_length < 1:
             raise ConfigError(f"final_optimise_length: expected >= 1 (steps per final run in multiples of optimiser.iterations), got {self.final_optimise_length}")
+        if self.final_optimise_views_per_step < 0:
+            raise ConfigError(f"final_optimise_views_per_step: expected >= 0 (0 = optimiser.views_per_step), got {self.final_optimise_views_per_step}")
         if self.num_threads < 1:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
         if self.eval.every < 1:

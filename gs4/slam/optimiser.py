@@ -24,6 +24,7 @@ map consistent after a loop closure, to run before the few optimisation steps.
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -72,6 +73,11 @@ class OptimiserConfig:
     rgb_weight: float = 1.0
     ssim_weight: float = 0.2
     depth_weight: float = 1.0
+    #: Views rendered per step (0: every view of the run). With fewer than the run's views,
+    #: step t renders views t*n .. t*n+n-1 (cyclically) of one random order of them, seeded by
+    #: the run's frame indices: every view gets about iterations * n / V steps, at n / V of
+    #: the cost per step.
+    views_per_step: int = 0
     #: Joint Gaussian-pose optimisation (False: Gaussian-only, the ablation).
     optimise_poses: bool = True
     #: Adam learning rates per parameter group (pose translation in metres, rotation in
@@ -117,6 +123,8 @@ def _validate_config(config: OptimiserConfig) -> None:
         raise ConfigError(f"optimiser.iterations: must be >= 0, got {config.iterations}")
     if config.top_k < 0:
         raise ConfigError(f"optimiser.top_k: must be >= 0, got {config.top_k}")
+    if config.views_per_step < 0:
+        raise ConfigError(f"optimiser.views_per_step: must be >= 0 (0 = every view), got {config.views_per_step}")
     if config.history_frames < 0:
         raise ConfigError(f"optimiser.history_frames: must be >= 0, got {config.history_frames}")
     if not 0.0 <= config.ssim_weight <= 1.0:
@@ -337,10 +345,21 @@ def optimise(
     opt = torch.optim.Adam(groups, eps=1e-15)
     pose_opt = _PoseAdam([rho, omega], [config.lr_pose_translation, config.lr_pose_rotation]) if joint else None
 
+    n_step = config.views_per_step if 0 < config.views_per_step < n_views else n_views
+    order = torch.arange(n_views, device=device)
+    if n_step < n_views:
+        seed = zlib.crc32(np.asarray(indices, np.int64).tobytes())
+        order = torch.randperm(n_views, generator=torch.Generator().manual_seed(seed)).to(device)
+
     losses: list[float] = []
-    for _ in range(int(iterations)):
+    for it in range(int(iterations)):
         t0 = time.perf_counter()
-        loss = render_loss(means, quats, log_scales, opacity_logits, colors, torch.cat([rho, omega], dim=1), viewmats0, Ks, rgb, depth, config)
+        xi = torch.cat([rho, omega], dim=1)  # [V, 6]
+        if n_step < n_views:
+            sel = order[(torch.arange(n_step, device=device) + it * n_step) % n_views]  # [n_step]
+            loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi[sel], viewmats0[sel], Ks[sel], rgb[sel], depth[sel], config)
+        else:
+            loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi, viewmats0, Ks, rgb, depth, config)
         t1 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         rho.grad = omega.grad = None

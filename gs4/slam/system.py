@@ -12,7 +12,7 @@ through :meth:`snapshot` and :meth:`render_view`, which return numpy copies.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -322,7 +322,7 @@ class SLAMSystem:
         if self.config.mapper == "gs4" and self.opt_iterations > 0:  # optimise_now skips an empty map itself
             for _ in range(self.config.final_optimise_runs):
                 try:
-                    report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations)
+                    report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations, self.config.final_optimise_views_per_step)
                 except TrackingError as exc:  # the optimiser left the map as it was: keep it, note why
                     self.failures.append(f"final optimisation stopped: {exc}")
                     break
@@ -341,11 +341,14 @@ class SLAMSystem:
         return np.asarray(sorted(i for i in after if i in before and not np.allclose(after[i], before[i])), np.int64)
 
     # -- optimisation -----------------------------------------------------------------
-    def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int) -> OptimiseReport:
-        """Top-k frames by pose change (or the latest and the least recently optimised keyframes) plus ``current``; poses fed back."""
+    def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int, views_per_step: int = 0) -> OptimiseReport:
+        """Top-k frames by pose change (or the latest and the least recently optimised keyframes) plus ``current``; poses fed back.
+        views_per_step > 0 overrides ``optimiser.views_per_step`` for this run."""
         from gs4.slam.optimiser import optimise, select_frames
 
         oc = self.config.optimiser
+        if views_per_step > 0:
+            oc = replace(oc, views_per_step=views_per_step)
         traj = self.trajectory()
         # Kept keyframes become Frames only once chosen (a few per call, not every keyframe).
         known: dict[int, _KeptFrame | Frame] = {i: f for i, f in self._stored.items() if i in traj}
@@ -370,13 +373,14 @@ class SLAMSystem:
                 self.failures.append(f"pose feedback rejected: {exc}")
         return OptimiseReport(iterations, chosen, [float(v) for v in result.losses], seconds, result.touched_frame_ids)
 
-    def optimise_now(self, iterations: int) -> OptimiseReport:
-        """Run ``iterations`` optimisation steps on the top-k stored keyframes and the last frame."""
+    def optimise_now(self, iterations: int, views_per_step: int = 0) -> OptimiseReport:
+        """Run ``iterations`` optimisation steps on the top-k stored keyframes and the last frame
+        (views_per_step > 0: that many of them per step, instead of ``optimiser.views_per_step``)."""
         if iterations < 1:
             raise GS4Error(f"optimise_now: iterations must be >= 1, got {iterations}")
         if not len(self.map) or self._last_frame is None:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
-        report = self._optimise(iterations, {}, current=self._last_frame.index)
+        report = self._optimise(iterations, {}, current=self._last_frame.index, views_per_step=views_per_step)
         self.seconds["optimisation"] += report.seconds
         return report
 
@@ -484,8 +488,6 @@ class SLAMSystem:
         the saved pose of ``last_frame`` (the last frame the saved run processed), which is
         tracked again as the new anchor but not mapped again. Returns the saved meta.
         """
-        from dataclasses import replace
-
         from gs4.errors import CheckpointError
         from gs4.io import decode_trajectory, load_map
 

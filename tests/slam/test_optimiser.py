@@ -235,6 +235,39 @@ def test_history_frames_replace_recent_keyframes_by_the_least_recently_optimised
     assert select_frames({}, 60, OptimiserConfig(top_k=2, history_frames=3), kfs, {}) == [0, 10, 60]
 
 
+def test_views_per_step_renders_a_cycling_subset_of_the_views(scene, monkeypatch):
+    import gs4.render
+
+    g, targets = scene
+    views = [targets[0], targets[1], dataclasses.replace(targets[0], index=5)]
+    xis = [PERTURBATIONS[0], PERTURBATIONS[1], [-v for v in PERTURBATIONS[1]]]  # three different poses
+    T_bad = np.stack([_perturb(v.T_world_camera, xi) for v, xi in zip(views, xis)])
+    rendered = []
+    real = gs4.render.rasterize
+
+    def counting(means, quats, scales, opacities, colors, viewmats, *args, **kwargs):
+        rendered.append(viewmats.detach().clone())
+        return real(means, quats, scales, opacities, colors, viewmats, *args, **kwargs)
+
+    monkeypatch.setattr(gs4.render, "rasterize", counting)
+    res = optimise(_map(g), views, T_bad, 3, OptimiserConfig(views_per_step=2))
+    assert [v.shape[0] for v in rendered] == [2, 2, 2]
+    # 3 steps of 2 views go round the 3 views twice: each is rendered in exactly two steps
+    first = torch.cat(rendered)  # [6, 4, 4]
+    start = invert_se3(torch.as_tensor(T_bad)).float()  # [3, 4, 4], the poses before any step
+    nearest = (first[:, None] - start[None]).abs().amax(dim=(-1, -2)).argmin(dim=1)  # [6]: which view each render was
+    assert sorted(nearest.tolist()) == [0, 0, 1, 1, 2, 2]
+    assert nearest[0] != nearest[1]  # a step renders two different views
+    assert all(not np.allclose(a, b) for a, b in zip(res.T_world_cameras, T_bad))  # every pose moved
+    again = optimise(_map(g), views, T_bad, 3, OptimiserConfig(views_per_step=2))
+    np.testing.assert_array_equal(res.T_world_cameras, again.T_world_cameras)  # seeded by the frame indices
+    rendered.clear()
+    optimise(_map(g), views, T_bad, 2, OptimiserConfig(views_per_step=5))  # more than the run has: all
+    assert [v.shape[0] for v in rendered] == [3, 3]
+    with pytest.raises(ConfigError, match="views_per_step"):
+        optimise(_map(g), views, T_bad, 1, OptimiserConfig(views_per_step=-1))
+
+
 def test_bad_input_is_refused(scene):
     g, targets = scene
     m = _map(g)

@@ -143,17 +143,26 @@ def test_optimise_every_frames_runs_the_optimisation_on_a_schedule():
 
 def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
     """finish() runs ``final_optimise_runs`` optimisations of ``final_optimise_length`` x iterations steps and reports what they changed."""
-    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 2, "final_optimise_length": 3})
+    import gs4.slam.optimiser
+
+    system, seq = _system(**{"optimiser.iterations": 2, "optimise_on_keyframes": False, "final_optimise_runs": 2, "final_optimise_length": 3,
+                             "final_optimise_views_per_step": 2})
     for i in range(4):
         assert system.step(seq[i]).optimised_iterations == 0
     before = system.snapshot()
     runs = system._optimisation_runs
-    steps = []
+    steps, views_per_step = [], []
     real = system.optimise_now
-    system.optimise_now = lambda n: (steps.append(n), real(n))[1]
-    changed = system.finish()
+    system.optimise_now = lambda n, v=0: (steps.append(n), real(n, v))[1]
+    real_optimise = gs4.slam.optimiser.optimise
+    gs4.slam.optimiser.optimise = lambda *a, **k: (views_per_step.append(a[4].views_per_step), real_optimise(*a, **k))[1]
+    try:
+        changed = system.finish()
+    finally:
+        gs4.slam.optimiser.optimise = real_optimise
     after = system.snapshot()
-    assert system._optimisation_runs == runs + 2 and steps == [6, 6]
+    assert system._optimisation_runs == runs + 2 and steps == [6, 6] and views_per_step == [2, 2]
+    assert system.config.optimiser.views_per_step == 0  # the final runs' setting does not leak into the others
     assert system.seconds["optimisation"] > 0
     moved = np.any(before.rgb != after.rgb, axis=1) | np.any(before.means != after.means, axis=1)
     assert moved.sum() > 0.5 * len(moved)
@@ -168,7 +177,7 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
     # a failed final run keeps the map as it was and is noted, not raised
     from gs4.errors import TrackingError
 
-    system.optimise_now = lambda n: (_ for _ in ()).throw(TrackingError("optimise: the loss became non-finite"))
+    system.optimise_now = lambda n, v=0: (_ for _ in ()).throw(TrackingError("optimise: the loss became non-finite"))
     system.config.final_optimise_runs = 2
     assert len(system.finish()) == 0 and np.array_equal(before.rgb, system.snapshot().rgb)
     assert system.failures[-1] == "final optimisation stopped: optimise: the loss became non-finite"
@@ -176,6 +185,8 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
         _system(final_optimise_runs=-1)
     with pytest.raises(Exception, match="final_optimise_length"):
         _system(final_optimise_length=0)
+    with pytest.raises(Exception, match="final_optimise_views_per_step"):
+        _system(final_optimise_views_per_step=-1)
 
 
 def test_keyframes_are_kept_compact_for_the_optimisation():
