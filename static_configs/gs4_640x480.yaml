@@ -8,7 +8,7 @@ data:
 #   4 runs of 1 x, all views          31.71 / 32.74 / 35.57
 #   1 run of 4 x, all views           31.71 / 32.96 / 35.82
 #   1 run of 8 x, all views           31.73 / 33.24 / 36.06  (up to 7 views x 40 steps: too slow on ICL)
-#   1 run of 8 x, 3 views per step    31.75 / 33.11 / 35.97  (120 view renders, as many as 4 x 1 x over 6 views)
+#   1 run of 8 x, 3 views per step    31.75 / 33.11 / 35.97  (120 view renders; 4 runs of 1 x over 7 views: 140)
 final_optimise_runs: 1
 final_optimise_length: 8
 final_optimise_views_per_step: 3
