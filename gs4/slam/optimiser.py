@@ -345,21 +345,18 @@ def optimise(
     opt = torch.optim.Adam(groups, eps=1e-15)
     pose_opt = _PoseAdam([rho, omega], [config.lr_pose_translation, config.lr_pose_rotation]) if joint else None
 
-    n_step = config.views_per_step if 0 < config.views_per_step < n_views else n_views
-    order = torch.arange(n_views, device=device)
-    if n_step < n_views:
+    n_step = config.views_per_step
+    subset = 0 < n_step < n_views
+    if subset:
         seed = zlib.crc32(np.asarray(indices, np.int64).tobytes())
         order = torch.randperm(n_views, generator=torch.Generator().manual_seed(seed)).to(device)
 
     losses: list[float] = []
     for it in range(int(iterations)):
         t0 = time.perf_counter()
-        xi = torch.cat([rho, omega], dim=1)  # [V, 6]
-        if n_step < n_views:
-            sel = order[(torch.arange(n_step, device=device) + it * n_step) % n_views]  # [n_step]
-            loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi[sel], viewmats0[sel], Ks[sel], rgb[sel], depth[sel], config)
-        else:
-            loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi, viewmats0, Ks, rgb, depth, config)
+        sel = order[(torch.arange(n_step, device=device) + it * n_step) % n_views] if subset else slice(None)  # [n_step] or all
+        xi = torch.cat([rho, omega], dim=1)[sel]  # [n_step or V, 6]
+        loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi, viewmats0[sel], Ks[sel], rgb[sel], depth[sel], config)
         t1 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         rho.grad = omega.grad = None
