@@ -8,8 +8,11 @@ whole map. Each chunk caches its packed colours per colour mode (one ``uint32`` 
 splat), so switching the mode re-sends colours from the cache without asking the worker
 for the map. Trajectories are chunked the same way (``/trajectory/<kind>/c``) and a chunk
 is re-sent only when one of its poses moved. A chunk's node keeps room to grow (it is
-padded with invisible splats, see :func:`app.splats.room_for`). The splat style (scaled Gaussians, or dots
-at the means: :func:`app.splats.styled_covariances`) applies to every chunk sent.
+padded with invisible splats), and nodes are made ahead for the chunks to come
+(``app.splats.RESERVE_CHUNKS`` at once) and kept when a chunk empties, so that the
+browser's total splat count rarely changes (why: see ``app.splats.RESERVE_CHUNKS``). The
+splat style (scaled Gaussians, or dots at the means: :func:`app.splats.styled_covariances`)
+applies to every chunk sent.
 
 Everything here consumes numpy snapshots (see ``gs4.slam.system.MapSnapshot``: ``means
 [N,3]``, ``covariances [N,3,3]``, ``rgb [N,3]``, ``opacities [N]``, ``labels [N]``,
@@ -28,6 +31,7 @@ import torch
 
 from app.config import COLOUR_MODES, AppConfig
 from app.splats import (
+    RESERVE_CHUNKS,
     SPLAT_SHAPES,
     Bounds,
     ChunkIndex,
@@ -121,6 +125,7 @@ class SceneSync:
         self._index = ChunkIndex(config.chunk_frames)
         self._lock = threading.RLock()
         self._chunks: dict[int, _Chunk] = {}
+        self._spare: dict[int, tuple[Any, int]] = {}  # chunk -> (its node, all padding; capacity)
         self._mode = config.colour_mode
         self._visible = {name: True for name in LAYERS}
         self._keyframes: dict[int, tuple[Any, np.ndarray]] = {}  # frame -> (handle, T sent)
@@ -149,6 +154,23 @@ class SceneSync:
     def chunk_ids(self) -> list[int]:
         with self._lock:
             return sorted(self._chunks)
+
+    def spare_chunk_ids(self) -> list[int]:
+        """Chunks whose node is there, all padding, for Gaussians still to come."""
+        with self._lock:
+            return sorted(self._spare)
+
+    def spare_node(self, chunk: int) -> Any:
+        """The viser splat handle of a spare chunk's node (KeyError when it has none)."""
+        with self._lock:
+            return self._spare[chunk][0]
+
+    @property
+    def browser_splats(self) -> int:
+        """How many splats the browser holds, the invisible padding included (viser's
+        renderer re-sorts from scratch whenever this changes)."""
+        with self._lock:
+            return sum(c.capacity for c in self._chunks.values()) + sum(cap for _, cap in self._spare.values())
 
     def chunk(self, chunk: int) -> ChunkView:
         """What the browser holds for chunk ``chunk`` (KeyError when it holds none)."""
@@ -260,8 +282,9 @@ class SceneSync:
                 idx = rows.get(cid)
                 old = self._chunks.get(cid)
                 if idx is None or idx.size == 0:
-                    if old is not None:
-                        old.handle.remove()
+                    if old is not None:  # its node stays, all padding, for the chunk to refill
+                        old.handle.buffer = pack_splats(*padded(*_no_splats(), old.capacity, self._config.min_splat_std_m))
+                        self._spare[cid] = (old.handle, old.capacity)
                         del self._chunks[cid]
                         removed += 1
                     continue
@@ -275,18 +298,39 @@ class SceneSync:
                     labels=np.asarray(snapshot.labels[idx], dtype=np.int64),
                     frame_id=np.asarray(snapshot.frame_id[idx], dtype=np.int64),
                 )
-                if old is not None and len(c) <= old.capacity <= 2 * room_for(len(c)):
-                    c.handle, c.capacity = old.handle, old.capacity
+                node = (old.handle, old.capacity) if old is not None else self._spare.pop(cid, None)
+                if node is None:
+                    node = self._reserve(cid, len(c))
+                if len(c) <= node[1]:
+                    c.handle, c.capacity = node
                     c.handle.buffer = pack_splats(*self._styled(c))
                 else:
-                    if old is not None:
-                        old.handle.remove()
+                    node[0].remove()
                     c.capacity = room_for(len(c))
                     c.handle = self._add_splat_node(cid, c)
                 self._chunks[cid] = c
                 sent += 1
                 splats += len(c)
         return SceneUpdateStats(chunks_sent=sent, chunks_removed=removed, splats_sent=splats)
+
+    def _reserve(self, cid: int, n: int) -> tuple[Any, int]:
+        """Make empty nodes for chunk ``cid`` (which needs ``n`` splats) and the chunks after
+        it that have none, RESERVE_CHUNKS in all, each with room for the largest of ``n`` and
+        the recent chunks; returns ``cid``'s (node, capacity)."""
+        recent = [len(c) for k, c in self._chunks.items() if cid - RESERVE_CHUNKS <= k < cid]
+        capacity = room_for(max([n] + recent))
+        empty = padded(*_no_splats(), capacity, self._config.min_splat_std_m)
+        for k in range(cid, cid + RESERVE_CHUNKS):
+            if k in self._chunks or k in self._spare:
+                continue
+            centers, cov, words = empty
+            rgba = words.view(np.uint8).reshape(len(words), 4)
+            handle = self._scene.add_gaussian_splats(
+                f"/splats/{k}", centers=centers, covariances=cov, rgbs=rgba[:, :3], opacities=rgba[:, 3:4],
+                visible=self._visible["splats"],
+            )
+            self._spare[k] = (handle, capacity)
+        return self._spare.pop(cid)
 
     def set_colour_mode(self, mode: str) -> SceneUpdateStats:
         """Recolour every chunk from its cached colours (computed once per chunk and mode)."""
@@ -487,7 +531,7 @@ class SceneSync:
         with self._lock:
             self._visible[layer] = bool(visible)
             if layer == "splats":
-                handles = [c.handle for c in self._chunks.values()]
+                handles = [c.handle for c in self._chunks.values()] + [h for h, _ in self._spare.values()]
             elif layer == "keyframes":
                 handles = [h for h, _ in self._keyframes.values()]
             elif layer == "current":
@@ -509,6 +553,9 @@ class SceneSync:
             for c in self._chunks.values():
                 c.handle.remove()
             self._chunks.clear()
+            for h, _ in self._spare.values():
+                h.remove()
+            self._spare.clear()
             for h, _ in self._keyframes.values():
                 h.remove()
             self._keyframes.clear()
@@ -523,6 +570,11 @@ class SceneSync:
                     h.remove()
                 self._traj_handles[kind].clear()
                 self._traj_sent[kind].clear()
+
+
+def _no_splats() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres [0, 3], covariances [0, 3, 3] and colour words [0] of no splat (to pad)."""
+    return np.zeros((0, 3), np.float32), np.zeros((0, 3, 3), np.float32), np.zeros(0, np.uint32)
 
 
 def _pose_moved(T_old: np.ndarray, T_new: np.ndarray) -> bool:

@@ -119,29 +119,38 @@ def T_to_wxyz_position(T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 #: A chunk's splat node keeps room to grow: it is sent padded with invisible splats up to
-#: :func:`room_for` its size, so that the browser's total splat count (whose every change
-#: makes viser 1.1.1's browser side draw nothing until its next depth sort) changes only
-#: when a chunk outgrows its room or a new chunk appears.
+#: its capacity, because every change of the browser's total splat count makes viser
+#: 1.1.1's browser side draw nothing but one splat until its depth sort of the new count
+#: arrives (the sort order it keeps is replaced by zeros, and a sort of an older count is
+#: dropped). A browser whose sorts lag behind a count that changes every few frames (a
+#: software-rendering one on a busy laptop) then shows no map at all. So the count changes
+#: only when nodes are made, for RESERVE_CHUNKS chunks at once (see ``app.scene``), each
+#: with room for ``RESERVE_HEADROOM`` times the largest recent chunk, or when a chunk
+#: outgrows its room.
+RESERVE_CHUNKS = 8
+RESERVE_HEADROOM = 1.5
 CHUNK_SLACK = 256
-CHUNK_GROWTH = 0.1
 
 
 def room_for(n: int) -> int:
-    """The capacity of a node for ``n`` splats: a tenth more (at least CHUNK_SLACK more), in steps of 256."""
-    return int(np.ceil((n + max(CHUNK_SLACK, CHUNK_GROWTH * n)) / 256.0) * 256)
+    """The capacity of a node made for up to ``n`` splats: ``RESERVE_HEADROOM`` times as
+    many (at least CHUNK_SLACK more), in steps of 256."""
+    return int(np.ceil(max(RESERVE_HEADROOM * n, n + CHUNK_SLACK) / 256.0) * 256)
 
 
 def padded(centers: np.ndarray, covariances: np.ndarray, words: np.ndarray, capacity: int, min_std: float):
     """The arrays with ``capacity - N`` invisible splats (opacity 0, ``min_std`` wide, at the
-    first centre) appended. [N, 3], [N, 3, 3], [N] uint32 -> [capacity, 3], [capacity, 3, 3], [capacity]"""
+    first centre, or at the origin when N is 0) appended. [N, 3], [N, 3, 3], [N] uint32 ->
+    [capacity, 3], [capacity, 3, 3], [capacity]"""
     n = centers.shape[0]
     k = capacity - n
-    assert n > 0 and k >= 0, (n, capacity)
+    assert k >= 0 and capacity > 0, (n, capacity)
     if k == 0:
         return centers, covariances, words
+    at = centers[:1] if n else np.zeros((1, 3), dtype=np.float32)
     return (
-        np.concatenate([centers, np.repeat(centers[:1], k, axis=0)]),
-        np.concatenate([covariances, np.broadcast_to(np.eye(3, dtype=np.float32) * np.float32(min_std**2), (k, 3, 3))]),
+        np.concatenate([centers, np.repeat(at, k, axis=0)]).astype(np.float32, copy=False),
+        np.concatenate([covariances, np.broadcast_to(np.eye(3, dtype=np.float32) * np.float32(min_std**2), (k, 3, 3))]).astype(np.float32, copy=False),
         np.concatenate([words, np.zeros(k, dtype=np.uint32)]),
     )
 

@@ -166,20 +166,6 @@ def show_only_the_map(page, app) -> None:
     raise AssertionError(f"layers after three tries: { {layer: app.scene.layer_visible(layer) for layer in LAYER_LABELS} }")
 
 
-def play_until_framed_or_retry(page, app) -> float:
-    """:func:`play_until_framed`, once more after a Reset when the map was not drawn in time:
-    an intermittent defect (in about one run of five the browser shows under 1 % of map for
-    the whole first 30 s although the Gaussians are shown and the view follows) that is
-    printed, not hidden; a second miss fails."""
-    try:
-        return play_until_framed(page, app)
-    except AssertionError as first:
-        print(f"[e2e] KNOWN INTERMITTENT DEFECT, retrying after Reset: {first}", flush=True)
-    page.get_by_role("button", name="Reset").click()
-    app.worker.wait_for(lambda s: s.activity == "reset" and s.frame == 0, TIMEOUT)
-    return play_until_framed(page, app)
-
-
 def play_until_framed(page, app) -> float:
     """Press Play and poll the view until the map covers FRAMED_COVERAGE of it (or fail
     after PLAY_S); returns that coverage."""
@@ -249,7 +235,7 @@ def test_a_new_user_meets_the_viewer(browser, tmp_path):
 
         # After Play the map fills the view (measured with only the Gaussians shown).
         show_only_the_map(page, app)
-        play_until_framed_or_retry(page, app)
+        play_until_framed(page, app)
         assert app.view.follow and app.gui.follow.value  # following is the default while playing
         phase("framed after Play")
 
@@ -381,7 +367,7 @@ def test_a_real_recording_is_framed_after_play(browser, tmp_path, shared_data):
         page.get_by_text("press Play or Step").wait_for(timeout=TIMEOUT * 1000)
         wait(lambda: coverage(page) > 0.02, what="the first frame's frustum and image in view")  # WebGL draws
         show_only_the_map(page, app)
-        play_until_framed_or_retry(page, app)
+        play_until_framed(page, app)
         assert app.worker.state.tracking_ok and 0 < app.scene.num_splats <= 10_000
         page.close()
     finally:

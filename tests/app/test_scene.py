@@ -18,6 +18,7 @@ from app.splats import (
     pack_rgba,
     pack_splats,
     palette_colours,
+    RESERVE_CHUNKS,
     room_for,
     styled_colours,
     styled_covariances,
@@ -107,24 +108,29 @@ def test_update_sends_only_the_touched_chunks(sync, fake_factory):
     assert sync.chunk_ids() == [0, 1]
     handle0, handle1 = sync.chunk(0).node, sync.chunk(1).node
     buf0 = handle0.buffer.copy()
-    # Each node holds its chunk padded with invisible splats up to its room to grow.
+    # Each node holds its chunk padded with invisible splats up to its room to grow; the
+    # nodes of the chunks to come are made with the first one, as large, all padding.
     assert len(buf0) == room_for(4 * per) and np.all(buf0[4 * per:, 7] >> 24 == 0) and np.all(buf0[: 4 * per, 7] >> 24 > 0)
+    assert sync.spare_chunk_ids() == list(range(2, RESERVE_CHUNKS))
+    assert sync.browser_splats == RESERVE_CHUNKS * room_for(4 * per)
     system.step(seq[6])  # adds to chunk 1, recolours frame 5 (chunk 1)
     stats = sync.update_chunks(np.array([1]), snapshot_of(system, [1], idx))
     assert stats.chunks_sent == 1 and stats.splats_sent == 3 * per
     assert sync.chunk(0).node is handle0 and np.array_equal(handle0.buffer, buf0)
     assert sorted(set(sync.chunk(1).frame_id.tolist())) == [4, 5, 6]
     # Chunk 1 grew within its room: the same node, the same size in the browser.
-    assert sync.chunk(1).node is handle1 and len(handle1.buffer) == room_for(2 * per)
-    big = 3 * per + room_for(3 * per)
+    assert sync.chunk(1).node is handle1 and len(handle1.buffer) == room_for(4 * per)
+    big = 3 * per + room_for(4 * per)
     grown = snapshot_of(system, [1], idx)
     grown = type(grown)(**{k: np.concatenate([v] * (big // (3 * per) + 1)) for k, v in vars(grown).items()})
     sync.update_chunks(np.array([1]), grown)
     assert sync.chunk(1).node is not handle1 and len(sync.chunk(1).node.buffer) == room_for(len(grown.means))
-    # A chunk with no Gaussians left is removed.
+    # A chunk with no Gaussians left is removed; its node stays, all padding.
     empty = system.snapshot(frame_ids=np.array([999]))
+    node1 = sync.chunk(1).node
     stats = sync.update_chunks(np.array([1]), empty)
-    assert stats.chunks_removed == 1 and sync.chunk_ids() == [0]
+    assert stats.chunks_removed == 1 and sync.chunk_ids() == [0] and 1 in sync.spare_chunk_ids()
+    assert np.all(node1.buffer[:, 7] >> 24 == 0) and sync.num_splats == 4 * per
     with pytest.raises(ValueError, match="not asked for"):
         sync.update_chunks(np.array([1]), snapshot_of(system, [0], idx))
 
@@ -197,6 +203,28 @@ def test_keyframes_are_added_moved_and_removed(sync):
     assert sync.update_keyframes({3: T1b}, {}) == 0 and sync.keyframe_ids() == [3]
     h = sync.keyframe_node(3)
     assert h.fov == pytest.approx(2 * np.arctan(12 / 30.0))
+
+
+def test_the_browsers_splat_count_changes_only_when_nodes_are_made(sync, fake_factory):
+    """Frame by frame, as the worker sends them (the newest chunk each frame): the total the
+    browser holds changes when nodes for RESERVE_CHUNKS chunks are made, not per chunk."""
+    frames = (2 * RESERVE_CHUNKS - 1) * sync.chunk_index.chunk_frames
+    run = fake_factory(f"fake:{frames}")
+    system, seq = run.system, run.sequence
+    counts = []
+    for i in range(frames):
+        system.step(seq[i])
+        newest = sync.chunk_index.chunks_of(np.array([i]))
+        sync.update_chunks(newest, snapshot_of(system, newest, sync.chunk_index))
+        if not counts or counts[-1] != sync.browser_splats:
+            counts.append(sync.browser_splats)
+    assert sync.chunk_ids() == list(range(2 * RESERVE_CHUNKS - 1)) and sync.spare_chunk_ids() == [2 * RESERVE_CHUNKS - 1] and sync.num_splats == frames * fake_factory.per_frame
+    assert len(counts) == 2, counts
+    # Hidden splats hide the spare nodes too, and a new session removes them.
+    sync.set_layer_visible("splats", False)
+    assert all(not sync.chunk(c).node.visible for c in sync.chunk_ids()) and not sync.spare_node(2 * RESERVE_CHUNKS - 1).visible
+    sync.clear()
+    assert sync.browser_splats == 0 and not sync.spare_chunk_ids()
 
 
 def test_layers_hide_existing_and_new_nodes(sync, fake_factory):
