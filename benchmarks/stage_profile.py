@@ -1,4 +1,4 @@
-"""Where a run's time goes: ``gs4 run`` per sequence, its FPS, PSNR and seconds per stage,
+"""Where a run's time goes: ``gs4 run`` per sequence, its FPS, PSNR, ATE and seconds per stage,
 for one or more variants side by side (an A/B of a change on the same machine, in one go).
 
 A variant is ``NAME=ROOT:KEY=VALUE,KEY=VALUE``: the checkout whose ``gs4`` runs (ROOT,
@@ -152,17 +152,17 @@ def main() -> int:
                     continue
                 s = m["seconds_per_stage"]
                 rows.append((short(data), name, m))
-                print(f"{short(data):>36} {name:>10}: FPS {fmt(m['fps'])} PSNR {fmt(m['psnr'])} wall {fmt(m['wall_seconds'], 1)} s "
+                print(f"{short(data):>36} {name:>10}: FPS {fmt(m['fps'])} PSNR {fmt(m['psnr'])} ATE {fmt(m.get('ate_rmse_cm'))} cm wall {fmt(m['wall_seconds'], 1)} s "
                       + " ".join(f"{k} {fmt(s.get(k), 1)}" for k in STAGES)
                       + f" | CPU {fmt(m['cpu_seconds'], 1)} s | Gaussians {m['num_gaussians']} optimisation runs {len(m['optimised_at'])} + final"
                       f" | load {os.getloadavg()[0]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     print()
-    print("| data | variant | FPS | PSNR | wall (s) | " + " | ".join(f"{k} (s)" for k in STAGES) + " | other (s) | process CPU (s) | Gaussians |")
-    print("| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in STAGES) + " | --- | --- | --- |")
+    print("| data | variant | FPS | PSNR | ATE (cm) | wall (s) | " + " | ".join(f"{k} (s)" for k in STAGES) + " | other (s) | process CPU (s) | Gaussians |")
+    print("| --- | --- | --- | --- | --- | --- | " + " | ".join("---" for _ in STAGES) + " | --- | --- | --- |")
     for data, name, m in rows:
         s = m["seconds_per_stage"]
         other = m["wall_seconds"] - sum(s.get(k, 0.0) for k in STAGES)
-        print(f"| {data} | {name} | {fmt(m['fps'])} | {fmt(m['psnr'])} | {fmt(m['wall_seconds'], 1)} | "
+        print(f"| {data} | {name} | {fmt(m['fps'])} | {fmt(m['psnr'])} | {fmt(m.get('ate_rmse_cm'))} | {fmt(m['wall_seconds'], 1)} | "
               + " | ".join(fmt(s.get(k), 1) for k in STAGES) + f" | {fmt(other, 1)} | {fmt(m['cpu_seconds'], 1)} | {m['num_gaussians']} |")
     print("\nother = reading / resizing frames and the run loop; process CPU = user + system seconds of the whole `gs4 run` "
           "(start-up and evaluation included), a cross-check on a loaded machine; variants: "

@@ -17,7 +17,7 @@ from gs4.data import open_sequence
 from gs4.errors import ConfigError, TrackingError
 from gs4.metrics import ate_rmse
 from gs4.slam.tracking import Corrections, GroundTruthTracker, Open3DTracker, TrackerConfig, make_tracker, pose_change
-from gs4.slam.tracking.registration import Registrar, Registration
+from gs4.slam.tracking.registration import Registrar, Registration, halvings, pyramid_down
 
 W, H = 160, 120
 
@@ -548,3 +548,40 @@ def test_lost_first_frame_does_not_force_relocalisation_later(icl_frames):
     assert tracker.track(icl_frames[1]).is_keyframe
     r = tracker.track(icl_frames[2])
     assert r.ok and "relocalis" not in r.message, r.message
+
+
+def test_frames_are_halved_onto_the_pixel_grid_of_opens3ds_coarser_levels():
+    """pyramid_down against a reference: depth subsampled at even pixels, colour the 5-tap
+    binomial filter (reflected border) at even pixels, K's first two rows halved, so that
+    a point at full-resolution pixel (2u, 2v) lands on (u, v)."""
+    rng = np.random.default_rng(0)
+    h, w = 12, 16
+    rgb = rng.random((h, w, 3), dtype=np.float32)
+    depth = rng.uniform(0.5, 3.0, (h, w)).astype(np.float32)
+    depth[3, 4] = 0.0
+    K = np.array([[20.0, 0.0, 7.5], [0.0, 21.0, 5.5], [0.0, 0.0, 1.0]])
+    small_rgb, small_depth, small_K = pyramid_down(rgb, depth, K, 1)
+    assert small_rgb.shape == (6, 8, 3) and small_depth.shape == (6, 8)
+    np.testing.assert_array_equal(small_depth, depth[::2, ::2])
+    np.testing.assert_allclose(small_K, [[10.0, 0.0, 3.75], [0.0, 10.5, 2.75], [0.0, 0.0, 1.0]])
+    taps = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+    padded = np.pad(rgb.astype(np.float64), ((2, 2), (2, 2), (0, 0)), mode="reflect")
+    blurred = sum(t * padded[:, k : k + w] for k, t in enumerate(taps))
+    blurred = sum(t * blurred[k : k + h] for k, t in enumerate(taps))
+    np.testing.assert_allclose(small_rgb, blurred[::2, ::2], atol=1e-5)
+    # A point seen at full-resolution pixel (6, 4) projects onto (3, 2) with the halved K.
+    p = np.linalg.inv(K) @ np.array([6.0, 4.0, 1.0]) * 2.0
+    uv = small_K @ p
+    np.testing.assert_allclose(uv[:2] / uv[2], [3.0, 2.0])
+    assert [halvings(width, 320) for width in (320, 321, 640, 1280)] == [0, 1, 1, 2] and halvings(640, 0) == 0
+
+
+def test_frames_wider_than_max_width_are_tracked_halved(shared_data, icl_frames):
+    seq = open_sequence(shared_data / "icl_livingroom1_micro", width=2 * W, height=2 * H)
+    frames = [seq[i] for i in range(len(icl_frames))]
+    tracker = make_tracker(TrackerConfig(max_width=W))
+    results = [tracker.track(f) for f in frames]
+    assert all(r.ok for r in results), [r.message for r in results if not r.ok]
+    assert tracker.graph.keyframes[0].view.depth_np.shape == (H, W)
+    # As good as tracking the frames at that size (the bound of the 160x120 test above).
+    assert _ate_cm(tracker, frames) < 3.0

@@ -22,6 +22,10 @@ class TrackerConfig:
     #: Point-to-plane slides along planar, noisy surfaces (walls, floors), where the
     #: intensity term of hybrid holds the camera.
     method: Literal["point_to_plane", "hybrid"] = "hybrid"
+    #: Frames wider than this (pixels) are halved until they are not before they are
+    #: registered (and kept as keyframes): at 640x480 the full-resolution level costs
+    #: three times the others together. 0: register at the frame's own resolution.
+    max_width: int = 320
     #: Iterations per pyramid level, coarse to fine, for frame-to-keyframe tracking.
     iterations: tuple[int, ...] = (10, 5, 3)
     #: Iterations per level (coarse to fine) for registrations to earlier keyframes
@@ -147,7 +151,7 @@ class TrackerConfig:
             if not v or any((not isinstance(k, int)) or k <= 0 for k in v):
                 raise ConfigError(f"tracker.{name}: must be a non-empty list of positive integers (coarse to fine), got {list(v)!r}")
         for name in ("loop_min_keyframe_gap", "loop_max_candidates", "local_edges", "loop_skip_linked", "pose_graph_min_keyframes",
-                     "relocalise_candidates", "orb_features", "pnp_min_inliers"):
+                     "relocalise_candidates", "orb_features", "pnp_min_inliers", "max_width"):
             v = getattr(self, name)
             if v < 0:
                 raise ConfigError(f"tracker.{name}: must be >= 0, got {v!r}")

@@ -30,7 +30,7 @@ from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.interface import Corrections, Tracker, TrackResult
 from gs4.slam.tracking.keyframe_graph import KeyframeGraph
 from gs4.slam.tracking.poses import orthonormalise, pose_change
-from gs4.slam.tracking.registration import Registrar, Registration, View
+from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, pyramid_down
 from gs4.slam.tracking.relocalisation import Relocaliser
 
 __all__ = ["Open3DTracker"]
@@ -65,6 +65,7 @@ class Open3DTracker(Tracker):
         self._relocaliser = Relocaliser(config, self._registrar)
         self._K: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
+        self._halvings = 0  # the frames are halved this often before registration (max_width)
         self._last_good: int | None = None  # frame index
         self._last_view: View | None = None  # the last good frame
         self._hot_views: list[View] = []  # views whose Open3D images are cached
@@ -110,7 +111,11 @@ class Open3DTracker(Tracker):
         frac = float(((depth > 0) & (depth <= cfg.depth_max)).mean())
         if frac < cfg.min_valid_depth_fraction:
             return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
-        view = View.of(frame, depth, frac, self._K, cfg.method == "hybrid")
+        rgb, K = frame.rgb, self._K
+        if self._halvings:
+            rgb, depth, K = pyramid_down(rgb, depth, K, self._halvings)
+            frac = float(((depth > 0) & (depth <= cfg.depth_max)).mean())
+        view = View.of(i, rgb, depth, frac, K, cfg.method == "hybrid")
         if not len(self._graph):
             return self._first_frame(frame, view, timings, t_start)
         self._graph.begin(i)
@@ -130,6 +135,7 @@ class Open3DTracker(Tracker):
         if self._K is None:
             self._K = np.asarray(frame.K, dtype=np.float64)
             self._size = (frame.width, frame.height)
+            self._halvings = halvings(frame.width, self.config.max_width)
         elif (frame.width, frame.height) != self._size or not np.allclose(frame.K, self._K):
             raise TrackingError(
                 f"frame {i}: resolution {frame.width}x{frame.height} / intrinsics differ from the first frame's "

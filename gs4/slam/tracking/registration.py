@@ -13,11 +13,11 @@ from typing import Any, Literal
 import numpy as np
 
 from gs4.camera import is_rigid
-from gs4.data.frame import Frame, rgb_to_uint8
+from gs4.data.frame import rgb_to_uint8
 from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.poses import orthonormalise, pose_change
 
-__all__ = ["View", "Registration", "Registrar"]
+__all__ = ["View", "Registration", "Registrar", "halvings", "pyramid_down"]
 
 #: Open3D's default relative change of inlier RMSE and fitness that ends a pyramid level.
 _CONVERGENCE_RELATIVE_CHANGE = 1e-6
@@ -49,9 +49,11 @@ class View:
     _o3d: tuple[Any, Any] | None = field(default=None, repr=False)
 
     @classmethod
-    def of(cls, frame: Frame, depth: np.ndarray, usable: float, K: np.ndarray, hybrid: bool) -> "View":
-        """The view of ``frame`` with its cleaned depth [H, W] float32 (0 = missing)."""
-        return cls(int(frame.index), rgb_to_uint8(frame.rgb), np.ascontiguousarray(depth), usable, _gray(frame.rgb), K, hybrid)
+    def of(cls, index: int, rgb: np.ndarray, depth: np.ndarray, usable: float, K: np.ndarray, hybrid: bool) -> "View":
+        """The view of frame ``index``: its colour [H, W, 3] float in [0, 1], its cleaned
+        depth [H, W] float32 (0 = missing) and intrinsics K [3, 3]."""
+        assert rgb.shape[:2] == depth.shape and rgb.shape[2] == 3 and K.shape == (3, 3), (rgb.shape, depth.shape, K.shape)
+        return cls(int(index), rgb_to_uint8(rgb), np.ascontiguousarray(depth), usable, _gray(rgb), K, hybrid)
 
     @property
     def num_pixels(self) -> int:
@@ -170,6 +172,34 @@ class Registrar:
     def overlap(source: View, information: np.ndarray) -> float:
         """Fraction of the source's pixels with a correspondence: info[5, 5] / (W * H)."""
         return float(information[5, 5]) / float(source.num_pixels)
+
+
+def halvings(width: int, max_width: int) -> int:
+    """How many times a frame ``width`` pixels wide is halved to be at most ``max_width``
+    wide (0: ``max_width`` 0, no limit)."""
+    n = 0
+    while max_width > 0 and width > max_width:
+        width = (width + 1) // 2
+        n += 1
+    return n
+
+
+def pyramid_down(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Colour [H, W, 3] float, depth [H, W] float32 metres (0 = missing) and K [3, 3] halved
+    ``times`` times, with the pixel grid of Open3D's own coarser odometry levels (pixel
+    ``2u`` becomes ``u``, K's first two rows halved): colour Gaussian-filtered and
+    subsampled (``cv2.pyrDown``), depth subsampled (a missing or edge depth is never
+    averaged into its neighbours)."""
+    import cv2
+
+    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
+    depth = np.asarray(depth, dtype=np.float32)
+    K = np.asarray(K, dtype=np.float64).copy()
+    for _ in range(times):
+        rgb = cv2.pyrDown(rgb, dstsize=((rgb.shape[1] + 1) // 2, (rgb.shape[0] + 1) // 2))
+        depth = depth[::2, ::2]
+        K[:2] *= 0.5
+    return rgb, np.ascontiguousarray(depth, dtype=np.float32), K
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
