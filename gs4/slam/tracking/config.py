@@ -23,8 +23,9 @@ class TrackerConfig:
     #: intensity term of hybrid holds the camera.
     method: Literal["point_to_plane", "hybrid"] = "hybrid"
     #: Frames wider than this (pixels) are halved until they are not before they are
-    #: registered (and kept as keyframes): at 640x480 the full-resolution level costs
-    #: three times the others together. 0: register at the frame's own resolution.
+    #: registered (and kept as keyframes): the full-size level of a 640x480 frame holds
+    #: three times the pixels of all coarser levels together. 0: register at the frame's
+    #: own resolution.
     max_width: int = 320
     #: Iterations per pyramid level, coarse to fine, for frame-to-keyframe tracking.
     iterations: tuple[int, ...] = (10, 5, 3)
