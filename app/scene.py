@@ -319,16 +319,20 @@ class SceneSync:
         the recent chunks; returns ``cid``'s (node, capacity)."""
         recent = [len(c) for k, c in self._chunks.items() if cid - RESERVE_CHUNKS <= k < cid]
         capacity = room_for(max([n] + recent))
-        empty = padded(*_no_splats(), capacity, self._config.min_splat_std_m)
+        centers, cov, words = padded(*_no_splats(), 1, self._config.min_splat_std_m)
+        rgba = words.view(np.uint8).reshape(1, 4)
+        # Every padding splat is the same: one packed row, repeated. A node is made with one
+        # splat and given its buffer (viser packs what it is given, float16 conversion
+        # included, which for eight nodes of thousands of splats took tens of milliseconds).
+        empty = np.repeat(pack_splats(centers, cov, words), capacity, axis=0)
         for k in range(cid, cid + RESERVE_CHUNKS):
             if k in self._chunks or k in self._spare:
                 continue
-            centers, cov, words = empty
-            rgba = words.view(np.uint8).reshape(len(words), 4)
             handle = self._scene.add_gaussian_splats(
                 f"/splats/{k}", centers=centers, covariances=cov, rgbs=rgba[:, :3], opacities=rgba[:, 3:4],
                 visible=self._visible["splats"],
             )
+            handle.buffer = empty
             self._spare[k] = (handle, capacity)
         return self._spare.pop(cid)
 
