@@ -152,7 +152,7 @@ def main() -> int:
                     continue
                 s = m["seconds_per_stage"]
                 rows.append((short(data), name, m))
-                print(f"{short(data):>36} {name:>10}: FPS {fmt(m['fps'])} PSNR {fmt(m['psnr'])} ATE {fmt(m.get('ate_rmse_cm'))} cm wall {fmt(m['wall_seconds'], 1)} s "
+                print(f"{short(data):>36} {name:>10}: FPS {fmt(m['fps'])} PSNR {fmt(m['psnr'])} ATE {fmt(m.get('ate_rmse_cm'))} cm mIoU {fmt(m.get('miou_2d'), 1)} wall {fmt(m['wall_seconds'], 1)} s "
                       + " ".join(f"{k} {fmt(s.get(k), 1)}" for k in STAGES)
                       + f" | CPU {fmt(m['cpu_seconds'], 1)} s | Gaussians {m['num_gaussians']} optimisation runs {len(m['optimised_at'])} + final"
                       f" | load {os.getloadavg()[0]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)

@@ -134,6 +134,11 @@ class SystemConfig:
     mapper: Literal["gs4", "baseline"] = "gs4"
     #: Run the Gaussian Refinement Network on the visible and the new Gaussians of each frame.
     refine: bool = False
+    #: Frames the predictor runs on: ``keyframes`` (once the tracker made the frame one; what
+    #: the frames between two keyframes see first waits for the next keyframe) or
+    #: ``every_frame`` (while the tracker registers the frame). Either way the mapper inserts
+    #: only where the map does not cover the frame, which between keyframes is a sliver.
+    predict_on: Literal["every_frame", "keyframes"] = "keyframes"
     #: Predict, render and evaluate class labels (False: class logits are zero).
     semantics: bool = True
     #: Optimisation runs when the sequence ends (``SLAMSystem.finish``), over the latest and the

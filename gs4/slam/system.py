@@ -26,7 +26,7 @@ import torch
 from gs4.camera import invert_se3, quat_to_rotmat
 from gs4.data.frame import Frame, rgb_to_uint8
 from gs4.errors import GS4Error, TrackingError
-from gs4.gaussians import GaussianMap
+from gs4.gaussians import GaussianMap, Gaussians
 from gs4.render import rasterize
 from gs4.slam.baseline import BaselineMapper
 from gs4.slam.config import SystemConfig, check_stage
@@ -82,7 +82,8 @@ class StepResult:
     pruned: int = 0
     optimised_iterations: int = 0
     #: Seconds of tracking, prediction, mapping, optimisation, evaluation; they add up to the
-    #: step's time: the prediction runs while the tracker works, and counts what it took beyond.
+    #: step's time (with ``predict_on: every_frame`` the prediction runs while the tracker
+    #: works, and counts what it took beyond).
     timings: dict[str, float] = field(default_factory=dict)
     eval: dict | None = None  # live evaluation on every eval.every-th frame
     tracking_fitness: float | None = None  # the tracker's inlier fraction for the frame
@@ -176,7 +177,8 @@ class SLAMSystem:
         # The first torch.optim optimiser of a process imports torch._dynamo (one to two
         # seconds): here at start-up rather than inside the first keyframe's optimisation.
         importlib.import_module("torch._dynamo")
-        #: Runs each frame's prediction while the tracker registers the frame (:meth:`step`).
+        #: With ``predict_on: every_frame``, runs each frame's prediction while the tracker
+        #: registers the frame (:meth:`step`).
         self._prediction_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gs4-prediction")
         self._stage = config.stage
         self.opt_iterations = config.optimiser.iterations
@@ -282,11 +284,14 @@ class SLAMSystem:
         cfg = self.config
         timings: dict[str, float] = {}
         has_depth = bool((frame.depth > 0).any())
-        # The prediction needs the pose only to place its Gaussians, a rigid motion: it runs in
+        # On every frame the prediction cannot wait for the tracker to say whether it is a
+        # keyframe. It needs the pose only to place its Gaussians, a rigid motion: it runs in
         # the camera frame while the tracker registers the frame (both release the GIL), and
-        # is moved to the world afterwards.
+        # is moved to the world afterwards. On keyframes it runs after the tracker, at the pose.
+        predicting = cfg.mapper == "gs4" and has_depth
+        every_frame = cfg.predict_on == "every_frame"
         prediction = self._prediction_pool.submit(self.predictor.predict, frame, stage=self._stage, T_world_camera=np.eye(4),
-                                                  semantics=cfg.semantics) if cfg.mapper == "gs4" and has_depth else None
+                                                  semantics=cfg.semantics) if predicting and every_frame else None
         t0 = time.perf_counter()
         try:
             track = self.tracker.track(frame)
@@ -314,7 +319,12 @@ class SLAMSystem:
             touched.append(follow_pose_updates(self.map, track.pose_updates))
         if cfg.mapper == "gs4":
             t1 = time.perf_counter()
-            predicted = camera_to_world(prediction.result(), T)
+            if prediction is not None:
+                predicted = camera_to_world(prediction.result(), T)
+            elif predicting and track.is_keyframe:
+                predicted = self.predictor.predict(frame, stage=self._stage, T_world_camera=T, semantics=cfg.semantics)
+            else:
+                predicted = Gaussians.empty(self.map.num_classes, self.map.feature_dim, device=self.device)
             timings["prediction"] = waited + time.perf_counter() - t1
             t2 = time.perf_counter()
             update = self.mapper.integrate(frame, T, predicted, refine=cfg.refine and self.refiner is not None)

@@ -417,3 +417,25 @@ def test_prediction_in_the_camera_frame_moved_to_the_world_is_the_prediction_at_
     result = system.step(frame)
     assert result.tracking_ok and result.added > 0
     assert result.timings["prediction"] >= 0 and result.timings["tracking"] > 0
+
+
+@pytest.mark.parametrize("predict_on", ["every_frame", "keyframes"])
+def test_the_predictor_runs_on_the_frames_predict_on_names(predict_on):
+    system, seq = _system(predict_on=predict_on)
+    calls = []
+    predict = system.predictor.predict
+
+    def counting(frame, *args, **kwargs):
+        calls.append(frame.index)
+        return predict(frame, *args, **kwargs)
+
+    system.predictor.predict = counting
+    results = [system.step(seq[i]) for i in range(12)]
+    keyframes = [r.frame_index for r in results if r.is_keyframe]
+    assert 1 < len(keyframes) < 12
+    predicted = list(range(12)) if predict_on == "every_frame" else keyframes
+    assert calls == predicted
+    # Only the frames predicted on bring Gaussians, every frame is tracked and evaluated.
+    assert {r.frame_index for r in results if r.added > 0} <= set(predicted)
+    assert set(system.map.view().frame_id.tolist()) <= set(predicted)
+    assert all(r.tracking_ok for r in results) and [r.eval["frame"] for r in results if r.eval] == list(range(0, 12, 2))
