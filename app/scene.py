@@ -37,6 +37,8 @@ from app.splats import (
     ChunkIndex,
     bounds_sample,
     padded,
+    padding_buffer,
+    padding_splat,
     room_for,
     T_to_wxyz_position,
     colormap,
@@ -283,7 +285,7 @@ class SceneSync:
                 old = self._chunks.get(cid)
                 if idx is None or idx.size == 0:
                     if old is not None:  # its node stays, all padding, for the chunk to refill
-                        old.handle.buffer = pack_splats(*padded(*_no_splats(), old.capacity, self._config.min_splat_std_m))
+                        old.handle.buffer = padding_buffer(old.capacity, self._config.min_splat_std_m)
                         self._spare[cid] = (old.handle, old.capacity)
                         del self._chunks[cid]
                         removed += 1
@@ -319,12 +321,13 @@ class SceneSync:
         the recent chunks; returns ``cid``'s (node, capacity)."""
         recent = [len(c) for k, c in self._chunks.items() if cid - RESERVE_CHUNKS <= k < cid]
         capacity = room_for(max([n] + recent))
-        centers, cov, words = padded(*_no_splats(), 1, self._config.min_splat_std_m)
+        min_std = self._config.min_splat_std_m
+        centers, cov, words = padding_splat(min_std)
         rgba = words.view(np.uint8).reshape(1, 4)
-        # Every padding splat is the same: one packed row, repeated. A node is made with one
-        # splat and given its buffer (viser packs what it is given, float16 conversion
-        # included, which for eight nodes of thousands of splats took tens of milliseconds).
-        empty = np.repeat(pack_splats(centers, cov, words), capacity, axis=0)
+        # A node is made with one splat and then given its buffer: viser would pack every
+        # padding splat it is given (a float16 conversion each), the buffer is one packed
+        # row repeated.
+        empty = padding_buffer(capacity, min_std)
         for k in range(cid, cid + RESERVE_CHUNKS):
             if k in self._chunks or k in self._spare:
                 continue
@@ -574,11 +577,6 @@ class SceneSync:
                     h.remove()
                 self._traj_handles[kind].clear()
                 self._traj_sent[kind].clear()
-
-
-def _no_splats() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centres [0, 3], covariances [0, 3, 3] and colour words [0] of no splat (to pad)."""
-    return np.zeros((0, 3), np.float32), np.zeros((0, 3, 3), np.float32), np.zeros(0, np.uint32)
 
 
 def _pose_moved(T_old: np.ndarray, T_new: np.ndarray) -> bool:

@@ -139,20 +139,31 @@ def room_for(n: int) -> int:
 
 
 def padded(centers: np.ndarray, covariances: np.ndarray, words: np.ndarray, capacity: int, min_std: float):
-    """The arrays with ``capacity - N`` invisible splats (opacity 0, ``min_std`` wide, at the
-    first centre, or at the origin when N is 0) appended. [N, 3], [N, 3, 3], [N] uint32 ->
-    [capacity, 3], [capacity, 3, 3], [capacity]"""
+    """The arrays with ``capacity - N`` invisible splats (:func:`padding_splat`, at the first
+    centre) appended. [N, 3], [N, 3, 3], [N] uint32 -> [capacity, 3], [capacity, 3, 3], [capacity]"""
     n = centers.shape[0]
     k = capacity - n
-    assert k >= 0 and capacity > 0, (n, capacity)
+    assert n > 0 and k >= 0, (n, capacity)
     if k == 0:
         return centers, covariances, words
-    at = centers[:1] if n else np.zeros((1, 3), dtype=np.float32)
+    _, cov, word = padding_splat(min_std)
     return (
-        np.concatenate([centers, np.repeat(at, k, axis=0)]).astype(np.float32, copy=False),
-        np.concatenate([covariances, np.broadcast_to(np.eye(3, dtype=np.float32) * np.float32(min_std**2), (k, 3, 3))]).astype(np.float32, copy=False),
-        np.concatenate([words, np.zeros(k, dtype=np.uint32)]),
+        np.concatenate([centers, np.repeat(centers[:1], k, axis=0)]),
+        np.concatenate([covariances, np.broadcast_to(cov, (k, 3, 3))]),
+        np.concatenate([words, np.repeat(word, k)]),
     )
+
+
+def padding_splat(min_std: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One invisible splat (opacity 0, ``min_std`` wide) at the origin: centre [1, 3],
+    covariance [1, 3, 3], colour word [1] uint32."""
+    return np.zeros((1, 3), np.float32), (np.eye(3, dtype=np.float32) * np.float32(min_std**2))[None], np.zeros(1, np.uint32)
+
+
+def padding_buffer(capacity: int, min_std: float) -> np.ndarray:
+    """A node's buffer holding only padding: :func:`padding_splat` packed once and repeated.
+    [capacity, 8] uint32"""
+    return np.repeat(pack_splats(*padding_splat(min_std)), capacity, axis=0)
 
 
 #: How splats are drawn: as the map's Gaussians (optionally scaled), or as small opaque
