@@ -16,11 +16,16 @@ most ``data.frames`` of them, and keeps what a run reports besides the map: the 
 processed, the reference poses and timestamps the frames carried, and the frames whose
 step ran the optimisation. Frames keep their index in the sequence, so ``stride`` leaves
 gaps in the trajectory rather than renumbering it.
+
+While a frame's step runs, the next selected frame is read in a background thread (reading,
+undistorting and resizing a Kinect frame takes 10-20 ms, and much of a step leaves a core
+free), so the loop does not wait for the disk.
 """
 
 from __future__ import annotations
 
 import bisect
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,6 +76,8 @@ class SequenceRunner:
         self._system = system
         self.name = name or str(getattr(sequence, "name", ""))
         self.indices: tuple[int, ...] = tuple(select_frames(len(sequence), frames, stride))
+        self._reader: ThreadPoolExecutor | None = None
+        self._ahead: tuple[int, Future] | None = None  # (sequence index, its read in flight)
         self._clear()
 
     @classmethod
@@ -98,6 +105,7 @@ class SequenceRunner:
         self._timestamps: dict[int, float] = {}
         self._finished = False
         self._resumed_frames = 0
+        self._drop_ahead()
 
     # -- what the runner holds (read-only views) ---------------------------------------
     @property
@@ -164,9 +172,10 @@ class SequenceRunner:
             raise GS4Error(f"{self.name}: every selected frame ({len(self)}) has been processed")
         i = self.indices[self._position]
         try:
-            frame = self.sequence[i]
+            frame = self._read(i)
         except DataError as exc:
             raise FrameReadError(i, exc) from exc
+        self._read_ahead(self._position + 1)
         result = system.step(frame)
         self._position += 1
         self._finished = False
@@ -225,7 +234,11 @@ class SequenceRunner:
     def close(self) -> None:
         """Let go of the system and the sequence (the map, the kept keyframes, open files);
         the runner cannot be used afterwards. Closing the system ends the tracker's
-        background thread."""
+        background thread; a frame being read ahead is waited for."""
+        self._drop_ahead()
+        if self._reader is not None:
+            self._reader.shutdown(wait=True, cancel_futures=True)
+            self._reader = None
         if self._system is not None:
             self._system.close()
         self._system = None
@@ -236,6 +249,32 @@ class SequenceRunner:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    # -- reading ahead --------------------------------------------------------------------
+    def _read(self, i: int) -> Frame:
+        """Frame ``i``: the read ahead when it is that frame (its error, if any, raised
+        here), otherwise read now."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == i:
+            return ahead[1].result()
+        if ahead is not None:
+            ahead[1].cancel()
+        return self.sequence[i]
+
+    def _read_ahead(self, position: int) -> None:
+        """Start reading the frame at ``position`` of the selection (nothing past its end)."""
+        if position >= len(self.indices):
+            return
+        if self._reader is None:
+            self._reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gs4-read-ahead")
+        j = self.indices[position]
+        self._ahead = (j, self._reader.submit(self.sequence.__getitem__, j))
+
+    def _drop_ahead(self) -> None:
+        """Forget the frame read ahead (a reset or resume moves the position)."""
+        if self._ahead is not None:
+            self._ahead[1].cancel()
+            self._ahead = None
 
     def _require(self, obj: Any) -> Any:
         if obj is None:

@@ -53,30 +53,58 @@ def test_steps_record_what_the_frames_carried_and_finish_runs_once():
         run.step()
 
 
+class _Recording:
+    """A sequence that records which thread read which frame; frame ``broken`` raises
+    DataError ``fails`` times before it can be read."""
+
+    def __init__(self, seq, broken=-1, fails=0):
+        self.seq, self.K, self.width, self.height, self.class_names = seq, seq.K, seq.width, seq.height, seq.class_names
+        self.broken, self.fails, self.reads = broken, fails, []
+
+    def __len__(self):
+        return len(self.seq)
+
+    def __getitem__(self, i):
+        import threading
+
+        self.reads.append((i, threading.current_thread().name))
+        if i == self.broken and self.fails > 0:
+            self.fails -= 1
+            raise DataError(f"frame {i}: image truncated")
+        return self.seq[i]
+
+
 def test_an_unreadable_frame_stops_the_runner_where_it_was():
-    class Flaky:
-        """A sequence whose frame 2 cannot be read."""
-
-        def __init__(self, seq):
-            self.seq, self.K, self.width, self.height, self.class_names = seq, seq.K, seq.width, seq.height, seq.class_names
-
-        def __len__(self):
-            return len(self.seq)
-
-        def __getitem__(self, i):
-            if i == 2:
-                raise DataError("frame 2: image truncated")
-            return self.seq[i]
-
     from gs4.data import open_sequence
 
-    seq = Flaky(open_sequence(DATA, width=W, height=H))
+    seq = _Recording(open_sequence(DATA, width=W, height=H), broken=2, fails=1)
     run = SequenceRunner.open(DATA, _config(), sequence=seq)
     run.step()
-    run.step()
+    run.step()  # reads frame 2 ahead, which fails; the error belongs to frame 2's step
     with pytest.raises(FrameReadError, match="image truncated") as err:
         run.step()
     assert err.value.index == 2 and run.position == 2 and run.processed == [0, 1]
+    frame, _ = run.step()  # read again, now readable
+    assert frame.index == 2 and run.processed == [0, 1, 2]
+    run.close()
+
+
+def test_the_next_frame_is_read_ahead_once_in_the_background():
+    from gs4.data import open_sequence
+
+    seq = _Recording(open_sequence(DATA, width=W, height=H))
+    run = SequenceRunner.open(DATA, _config(**{"data.stride": 2}), sequence=seq)
+    run.step()
+    assert [i for i, _ in seq.reads] == [0, 2]  # frame 2 was asked for during frame 0's step
+    while not run.done:
+        run.step()
+    assert [i for i, _ in seq.reads] == [0, 2, 4, 6]  # each once, nothing past the end
+    assert not seq.reads[0][1].startswith("gs4-read-ahead") and all(name.startswith("gs4-read-ahead") for _, name in seq.reads[1:])
+    run.reset()
+    seq.reads.clear()
+    frame, _ = run.step()  # after a reset the first frame again, read now
+    assert frame.index == 0 and [i for i, _ in seq.reads] == [0, 2] and not seq.reads[0][1].startswith("gs4-read-ahead")
+    run.close()
 
 
 def test_save_and_resume_continue_after_the_last_frame(tmp_path):
