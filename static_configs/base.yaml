@@ -30,6 +30,10 @@ optimiser:
   iterations: 1
   top_k: 6            # keyframes per run (plus the current frame) ...
   history_frames: 3    # ... of which these are the ones optimised least recently (see OptimiserConfig)
+  # A step renders 5 of a run's views (up to top_k + 1 = 7), cycling through them in a random
+  # order: about 30 % less work per full run; at 5 iterations each view gets 3-4 steps (0: every
+  # view at every step).
+  views_per_step: 5
 data:
   width: 320
   height: 240

@@ -147,6 +147,8 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
         system.step(seq[i])
     before = system.snapshot()
     runs = system.optimisation_runs
+    configured = system.config.optimiser.views_per_step
+    assert configured != 2
     steps, views_per_step = [], []
     real = system.optimise_now
     system.optimise_now = lambda n, v=0: (steps.append(n), real(n, v))[1]
@@ -158,7 +160,7 @@ def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
         gs4.slam.optimiser.optimise = real_optimise
     after = system.snapshot()
     assert system.optimisation_runs == runs + 2 and steps == [6, 6] and views_per_step == [2, 2]
-    assert system.config.optimiser.views_per_step == 0  # the final runs' setting does not leak into the others
+    assert system.config.optimiser.views_per_step == configured  # the final runs' setting does not leak into the others
     assert system.seconds["optimisation"] > 0
     moved = np.any(before.rgb != after.rgb, axis=1) | np.any(before.means != after.means, axis=1)
     assert moved.sum() > 0.5 * len(moved)
