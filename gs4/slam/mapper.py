@@ -7,6 +7,8 @@ Once per frame, after prediction, :meth:`Mapper.integrate`:
    ``silhouette_threshold`` OR its depth lies clearly in front of the map's depth there
    (by more than ``depth_margin + depth_margin_relative * map_depth``). The token pixel is
    found by projecting the Gaussian's centre with K and the pose (no extra field needed).
+   A frame with no predictions (a non-keyframe) and refinement off skips the render: nothing
+   would read it.
 2. **Refinement.** The map Gaussians visible in the frame (projecting inside the image,
    in front of the camera and not behind the observed surface by more than
    ``visibility_margin``) that are not frozen (``refine_count < max_refinements``),
@@ -91,7 +93,9 @@ class MapUpdate:
     refined: int
     pruned: int
     touched_frame_ids: np.ndarray  # [T] int64 creating-frame ids of every Gaussian added, changed or removed
-    silhouette: np.ndarray  # [H, W] float32 map alpha at the frame before insertion
+    #: [H, W] float32 map alpha at the frame before insertion; None when the frame had nothing
+    #: to insert or refine (no prediction, refinement off), so the map was not rendered.
+    silhouette: np.ndarray | None
     timings: dict[str, float] = field(default_factory=dict)  # covisibility, insertion, refinement, pruning (s)
 
 
@@ -256,14 +260,16 @@ class Mapper:
         timings: dict[str, float] = {}
         touched: list[torch.Tensor] = []
 
+        do_refine = refine and self.refiner is not None
         t0 = time.perf_counter()
-        silhouette, map_depth = render_silhouette(self.map.view(), K, T, w, h, cfg)
+        rendered = len(predicted) > 0 or do_refine
+        if rendered:
+            silhouette, map_depth = render_silhouette(self.map.view(), K, T, w, h, cfg)
         t1 = time.perf_counter()
         timings["covisibility"] = t1 - t0
 
         n_before = len(self.map)
         visible_idx = torch.zeros(0, dtype=torch.int64, device=dev)
-        do_refine = refine and self.refiner is not None
         if do_refine and n_before:
             current = self.map.view()
             # Frozen Gaussians (refined max_refinements times) are never refined: test only the others.
@@ -271,7 +277,7 @@ class Mapper:
             vis = visible_mask(current.means[open_idx], depth_obs, map_depth, K, T, cfg)
             visible_idx = open_idx[vis]
 
-        insert = insertion_mask(predicted.means, silhouette, map_depth, K, T, cfg)
+        insert = insertion_mask(predicted.means, silhouette, map_depth, K, T, cfg) if rendered else torch.zeros(0, dtype=torch.bool, device=dev)
         new = predicted.select(insert)
         new = dataclasses.replace(
             new,
@@ -314,6 +320,6 @@ class Mapper:
             refined=refined,
             pruned=pruned,
             touched_frame_ids=ids,
-            silhouette=silhouette.cpu().numpy().astype(np.float32),
+            silhouette=silhouette.cpu().numpy().astype(np.float32) if rendered else None,
             timings=timings,
         )

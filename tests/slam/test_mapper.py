@@ -94,6 +94,25 @@ def test_second_view_of_the_same_surface_adds_only_the_newly_seen_strip():
     assert (new.means[:, 0] > 0.4 + 2.0 * (W - 1 - K[0, 2] - 12) / K[0, 0]).all(), cols
 
 
+def test_a_frame_without_predictions_is_not_rendered_unless_it_refines(monkeypatch):
+    import gs4.slam.mapper
+
+    calls = []
+    real = gs4.slam.mapper.render_silhouette
+    monkeypatch.setattr(gs4.slam.mapper, "render_silhouette", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    f0 = wall_frame(0)
+    empty = token_gaussians(f0.depth, pose()).select(torch.zeros(H // STRIDE * (W // STRIDE), dtype=torch.bool))
+    mapper = make_mapper()
+    mapper.integrate(f0, pose(), token_gaussians(f0.depth, pose()))
+    n0, calls_before = len(mapper.map), len(calls)
+    up = mapper.integrate(wall_frame(1), pose(), empty)
+    assert up.silhouette is None and up.added == 0 and len(mapper.map) == n0 and len(calls) == calls_before
+    refining = make_mapper(small_refiner())
+    refining.integrate(f0, pose(), token_gaussians(f0.depth, pose()))
+    up = refining.integrate(wall_frame(1), pose(), empty)
+    assert up.silhouette is not None and up.silhouette[4:-4, 4:-4].min() > 0.9 and up.refined > 0
+
+
 def test_surface_in_front_of_the_map_is_inserted_despite_the_silhouette():
     mapper = make_mapper()
     f0 = wall_frame(0)
