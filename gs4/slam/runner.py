@@ -254,11 +254,10 @@ class SequenceRunner:
     def _read(self, i: int) -> Frame:
         """Frame ``i``: the read ahead when it is that frame (its error, if any, raised
         here), otherwise read now."""
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == i:
-            return ahead[1].result()
-        if ahead is not None:
-            ahead[1].cancel()
+        if self._ahead is not None and self._ahead[0] == i:
+            future, self._ahead = self._ahead[1], None
+            return future.result()
+        self._drop_ahead()
         return self.sequence[i]
 
     def _read_ahead(self, position: int) -> None:

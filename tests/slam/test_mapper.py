@@ -101,7 +101,7 @@ def test_a_frame_without_predictions_is_not_rendered_unless_it_refines(monkeypat
     real = gs4.slam.mapper.render_silhouette
     monkeypatch.setattr(gs4.slam.mapper, "render_silhouette", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
     f0 = wall_frame(0)
-    empty = token_gaussians(f0.depth, pose()).select(torch.zeros(H // STRIDE * (W // STRIDE), dtype=torch.bool))
+    empty = Gaussians.empty(C, F)
     mapper = make_mapper()
     mapper.integrate(f0, pose(), token_gaussians(f0.depth, pose()))
     n0, calls_before = len(mapper.map), len(calls)
