@@ -7,6 +7,7 @@ so that the held-out figures stay unbiased.
     python benchmarks/tracking_dev.py --seeds 20 21 22 23 24 25 26 27
     python benchmarks/tracking_dev.py --seeds 23 --edges            # per-edge errors against ground truth
     python benchmarks/tracking_dev.py --seeds 20 --variant fb-off edge_max_fb_error_m=0 edge_max_fb_error_deg=0
+    python benchmarks/tracking_dev.py --seeds 20 21 --spec-extra noise=1,real_sensor=1,speed=2   # with real-sensor effects
 
 Prints, per seed and variant, ATE RMSE (cm, rigid alignment), keyframe / loop counts and
 the tracker's mean time per frame (everything ``track`` does, loop closure included);
@@ -55,6 +56,8 @@ def main() -> int:
                     help="a named variant with tracker overrides (repeatable); 'default' runs too unless --skip-default")
     ap.add_argument("--edges", action="store_true", help="print the accuracy of the pose-graph edges")
     ap.add_argument("--skip-default", action="store_true", help="run only the named variants")
+    ap.add_argument("--spec-extra", default="", metavar="KEY=VALUE,...",
+                    help="more synthetic-scene options, e.g. noise=1,real_sensor=1,speed=2 (the real-sensor effects, faster motion)")
     args = ap.parse_args()
     for s in args.seeds:
         if s >= 1_000_000:
@@ -75,7 +78,7 @@ def main() -> int:
     results: dict[str, list[float]] = {v: [] for v in variants}
     times: dict[str, list[float]] = {v: [] for v in variants}
     for seed in args.seeds:
-        frames = bench.load_frames(f"synthetic:seed={seed},frames={args.frames}", args.width, args.height, args.frames)
+        frames = bench.load_frames(f"synthetic:seed={seed},frames={args.frames}" + (f",{args.spec_extra}" if args.spec_extra else ""), args.width, args.height, args.frames)
         for name, over in variants.items():
             tracker = make_tracker(dataclasses.replace(base, **over))
             ms = []
