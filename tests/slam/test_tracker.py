@@ -17,7 +17,7 @@ from gs4.data import open_sequence
 from gs4.errors import ConfigError, TrackingError
 from gs4.metrics import ate_rmse
 from gs4.slam.tracking import Corrections, GroundTruthTracker, Open3DTracker, TrackerConfig, make_tracker, pose_change
-from gs4.slam.tracking.registration import Registrar, Registration, halvings, pyramid_down
+from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, pyramid_down
 
 W, H = 160, 120
 
@@ -172,6 +172,98 @@ def _scripted(frames: list, fail: frozenset[int] = frozenset(), **overrides) -> 
 def _edge_search_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name.startswith("gs4-edge-search")]
 
+
+def test_wide_registration_converges_from_a_drifted_guess(icl_frames):
+    """The retry of a failed candidate edge (``wide``: point-to-plane, then hybrid from its
+    result): from a guess 10 cm and 5 degrees off (the drift a loop candidate's guess may
+    carry) pairs of views 8 frames apart land within 1 cm and 0.5 degree of the reference,
+    where the hybrid registration alone, whose intensity term has the narrower basin, ends
+    farther off on average."""
+    registrar = Registrar(TrackerConfig())
+    off = se3_exp(torch.tensor([0.06, -0.05, 0.06, 0.05, -0.06, 0.04], dtype=torch.float64)).numpy()
+    views = [View.of(f.index, f.rgb, np.nan_to_num(f.depth).astype(np.float32), 1.0, f.K, True) for f in icl_frames]
+    errors = {"wide": [], "keyframe": []}
+    for a in range(0, 20, 4):
+        b = a + 8
+        T_true = np.linalg.inv(icl_frames[a].T_world_camera) @ icl_frames[b].T_world_camera
+        for levels in errors:
+            reg = registrar.register(views[b], views[a], T_true @ off, levels)
+            errors[levels].append(pose_change(T_true, reg.T_target_source) if reg.ok else (np.inf, np.inf))
+    wide = np.array(errors["wide"])
+    assert (wide[:, 0] < 0.01).all() and (wide[:, 1] < 0.5).all(), wide
+    assert np.mean([e[0] for e in errors["keyframe"]]) > 2 * wide[:, 0].mean(), errors
+
+
+class _TurningRegistrar(ScriptedRegistrar):
+    """The scripted registration with 2 mm and 0.4 degree of drift per hop, and an overlap test
+    that always passes (the poses of these frames are made up, so Open3D's would not)."""
+
+    DRIFT = se3_exp(torch.tensor([0.002, 0.0, 0.001, 0.0, 0.007, 0.0], dtype=torch.float64)).numpy()
+
+    def information(self, source, target, T_target_source):
+        return np.eye(6) * source.num_pixels
+
+
+def test_loop_edges_allow_for_the_drift_of_a_camera_turning_in_place(icl_frames):
+    """A camera that turns in place gathers drift with almost no path length. Its loop edges on
+    the way back correct about 2 degrees, beyond the path-based allowance (1 degree + 1 degree
+    per metre), and are accepted through the allowance per degree turned; without that
+    allowance they are refused and the drift stays."""
+    walk = _walk(icl_frames)
+    turn = len(icl_frames) - 1
+
+    def turned(k: int) -> np.ndarray:  # 4 degrees per frame about the vertical axis, out and back
+        angle = np.radians(4.0 * (k if k <= turn else 2 * turn + 1 - k))
+        T = np.eye(4)
+        T[:3, :3] = [[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]]
+        T[:3, 3] = [0.5, 1.2, -0.3]
+        return T
+
+    frames = [dataclasses.replace(f, T_world_camera=turned(k)) for k, f in enumerate(walk)]
+    worst = {}
+    for per_deg in (TrackerConfig().loop_correction_deg_per_deg, 1e-9):
+        cfg = TrackerConfig(loop_correction_deg_per_deg=per_deg, edge_search="inline")
+        tracker = Open3DTracker(cfg, registrar=_TurningRegistrar(cfg, frames))
+        results = [tracker.track(f) for f in frames]
+        tracker.finish()
+        assert all(r.ok for r in results)
+        loops = [(new, old) for r in results for new, old in r.loop_closures]
+        traj = tracker.trajectory()
+        worst[per_deg] = max(pose_change(frames[i].T_world_camera, T)[1] for i, T in traj.items())
+        if per_deg == 1e-9:
+            assert not loops
+        else:
+            assert any(new > turn >= old for new, old in loops), loops
+    assert worst[TrackerConfig().loop_correction_deg_per_deg] < 0.5 * worst[1e-9], worst
+
+
+class _NarrowRegistrar(ScriptedRegistrar):
+    """The scripted registration, except that a ``keyframe`` registration across more than
+    10 frames (a loop candidate) converges only from an exact start (the forward-backward
+    check's): from a drifted guess only the wide retry finds the pose."""
+
+    def register(self, source, target, T_init, levels):
+        i, j = source.frame_index, target.frame_index
+        exact = np.allclose(T_init, np.linalg.inv(self.gt[j]) @ self.gt[i], atol=1e-9)
+        if abs(i - j) > 10 and levels == "keyframe" and not exact:
+            return Registration(np.eye(4), 0.0, False, "scripted: outside the basin")
+        return super().register(source, target, T_init, levels)
+
+
+def test_a_candidate_edge_that_fails_is_retried_wide(icl_frames):
+    """A loop candidate whose registration fails is registered again with the wide retry and
+    kept when that passes every test; with the retry off, the revisit closes no loop."""
+    walk = _walk(icl_frames)
+    loops = {}
+    for retry in (True, False):
+        cfg = TrackerConfig(edge_wide_retry=retry, edge_search="inline")
+        tracker = Open3DTracker(cfg, registrar=_NarrowRegistrar(cfg, walk))
+        results = [tracker.track(f) for f in walk]
+        tracker.finish()
+        assert all(r.ok for r in results)
+        loops[retry] = [(new, old) for r in results for new, old in r.loop_closures]
+    assert any(new >= len(icl_frames) > old for new, old in loops[True]), loops
+    assert not loops[False], loops
 
 def test_background_edge_search_adds_the_same_edges_one_frame_later(icl_frames):
     """edge_search = background registers each keyframe to its candidates in a thread; the
@@ -472,7 +564,8 @@ def test_frames_must_come_once_and_with_one_camera(icl_frames):
 @pytest.mark.parametrize(
     "overrides, key",
     [({"keyframe_translation_m": -0.1}, "keyframe_translation_m"), ({"min_fitness": 1.5}, "min_fitness"), ({"iterations": ()}, "iterations"),
-     ({"edge_max_fb_error_deg": -1.0}, "edge_max_fb_error_deg")],
+     ({"edge_max_fb_error_deg": -1.0}, "edge_max_fb_error_deg"), ({"loop_correction_deg_per_deg": 0.0}, "loop_correction_deg_per_deg"),
+     ({"keyframe_refine_iterations": (5, 0)}, "keyframe_refine_iterations")],
 )
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):

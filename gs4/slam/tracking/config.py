@@ -32,6 +32,14 @@ class TrackerConfig:
     #: Iterations per level (coarse to fine) for registrations to earlier keyframes
     #: (nearby and loop-closure candidates, whose initial guess carries the drift).
     keyframe_iterations: tuple[int, ...] = (20, 10, 5)
+    #: A candidate edge whose registration fails a test below is registered once more from
+    #: the same guess, point-to-plane first and then refined with ``method`` (this many
+    #: iterations per level): the guess carries the drift gathered since the candidate
+    #: keyframe, and point-to-plane converges from farther than hybrid, whose intensity term
+    #: then holds the camera where planar surfaces let point-to-plane slide. Off when
+    #: ``method`` is point-to-plane itself (nothing wider to try).
+    edge_wide_retry: bool = True
+    keyframe_refine_iterations: tuple[int, ...] = (5, 5, 5)
     #: Depth beyond this (metres) is ignored by the odometry (Kinect-like sensors reach
     #: 4-6 m; a shorter limit loses views that face a far wall).
     depth_max: float = 6.0
@@ -95,10 +103,15 @@ class TrackerConfig:
     loop_max_correction_deg: float = 1.0
     loop_correction_per_m: float = 0.03
     loop_correction_deg_per_m: float = 1.0
-    #: Forward-backward check of every loop-closure candidate: the old keyframe is registered
-    #: back onto the new one, starting from the inverse of the forward result, and the edge
-    #: is dropped when the two disagree by more than either bound (a wrong local minimum of
-    #: the dense odometry is rarely the same from both sides; 0 and 0 switch the check off).
+    #: ... plus these per degree the camera turned between them (drift also grows with
+    #: rotation: a camera turning in place gathers it with almost no path length).
+    loop_correction_m_per_deg: float = 0.003
+    loop_correction_deg_per_deg: float = 0.1
+    #: Forward-backward check of every candidate edge: the old keyframe is registered back
+    #: onto the new one, starting from the inverse of the forward result, and the edge is
+    #: dropped when the two disagree by more than either bound (a wrong local minimum of the
+    #: dense odometry, such as a slide along a wall, is rarely the same from both sides; 0
+    #: and 0 switch the check off).
     edge_max_fb_error_m: float = 0.0075
     edge_max_fb_error_deg: float = 0.3
     #: Global pose-graph optimisation after every new keyframe once there are more than
@@ -132,7 +145,7 @@ class TrackerConfig:
             "depth_max", "depth_outlier_trunc", "depth_huber_delta", "intensity_huber_delta", "max_translation_per_frame_m",
             "max_rotation_per_frame_deg", "keyframe_translation_m", "keyframe_rotation_deg", "keyframe_max_gap",
             "loop_search_radius_m", "loop_max_angle_deg", "loop_max_correction_m", "loop_max_correction_deg",
-            "loop_correction_per_m", "loop_correction_deg_per_m", "pose_graph_max_iterations", "pose_graph_max_correction_m",
+            "loop_correction_per_m", "loop_correction_deg_per_m", "loop_correction_m_per_deg", "loop_correction_deg_per_deg", "pose_graph_max_iterations", "pose_graph_max_correction_m",
             "pnp_reprojection_px", "num_threads",
         )
         for name in positive:
@@ -147,7 +160,7 @@ class TrackerConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"tracker.{name}: must lie in [0, 1], got {v!r}")
-        for name in ("iterations", "keyframe_iterations"):
+        for name in ("iterations", "keyframe_iterations", "keyframe_refine_iterations"):
             v = tuple(getattr(self, name))
             if not v or any((not isinstance(k, int)) or k <= 0 for k in v):
                 raise ConfigError(f"tracker.{name}: must be a non-empty list of positive integers (coarse to fine), got {list(v)!r}")

@@ -6,9 +6,10 @@ T_keyframe_frame``), so frames follow their keyframe when the pose graph correct
 new keyframe gets an odometry edge to the previous one (its tracking estimate) and is
 registered to nearby earlier keyframes (by camera distance and viewing angle): a candidate
 edge is kept when the registration finds enough correspondences (``info[5, 5] / (W * H)``
-of Open3D's information matrix) and moves the current estimate by no more than the drift
-plausible over the path between the two keyframes; a loop-closure candidate (at least
-``loop_min_keyframe_gap`` keyframes back) must also pass a forward-backward check. The pose
+of Open3D's information matrix), moves the current estimate by no more than the drift
+plausible over the path between the two keyframes and the rotation along it, and passes a
+forward-backward check; a candidate at least ``loop_min_keyframe_gap`` keyframes back is a
+loop closure. The pose
 graph (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``; nodes hold
 ``T_world_keyframe``, an edge (source s, target t) holds ``T_t_s``) is solved after every
 accepted loop closure and, once there are more than ``pose_graph_min_keyframes`` keyframes,
@@ -53,6 +54,8 @@ class Keyframe:
     #: Length of the keyframe chain from the first keyframe to this one (metres).
     path_length: float
     view: View
+    #: Rotation summed along that chain (degrees).
+    turned_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,8 @@ class _Node:
     frame_index: int
     T_world_camera: np.ndarray  # [4, 4]
     view: View
-    path_length: float = 0.0
+    path_length: float = 0.0  # metres along the keyframe chain from the first keyframe
+    turned_deg: float = 0.0  # degrees turned along it
     #: Inlier fraction of the first frame registered to this keyframe (the noise level).
     reference_fitness: float | None = None
     #: Frames attached to this keyframe (itself included), by frame index.
@@ -86,8 +90,8 @@ class _Record:
 
 
 #: One candidate of a keyframe's edge search: (keyframe position, its view, its
-#: T_world_camera [4, 4], the keyframe path length to it in metres, whether it is a loop candidate).
-_Candidate = tuple[int, View, np.ndarray, float, bool]
+#: T_world_camera [4, 4], the keyframe path length to it in metres and in degrees turned, whether it is a loop candidate).
+_Candidate = tuple[int, View, np.ndarray, float, float, bool]
 #: An accepted edge of that search: (candidate position, T_candidate_new [4, 4], information [6, 6], is a loop closure).
 _Accepted = tuple[int, np.ndarray, np.ndarray, bool]
 
@@ -140,7 +144,7 @@ class KeyframeGraph:
     @property
     def keyframes(self) -> tuple[Keyframe, ...]:
         """Every keyframe, oldest first (copies of their poses)."""
-        return tuple(Keyframe(n.frame_index, n.T_world_camera.copy(), n.path_length, n.view) for n in self._nodes)
+        return tuple(Keyframe(n.frame_index, n.T_world_camera.copy(), n.path_length, n.view, n.turned_deg) for n in self._nodes)
 
     @property
     def keyframe_indices(self) -> list[int]:
@@ -224,7 +228,8 @@ class KeyframeGraph:
         if self._changes is not None:  # the frame's pose at the start of the call, were it tracked before
             self._changes.start[new_pos] = self._changes.start.get(prev_pos, prev.T_world_camera) @ T_prev_new
         path = prev.path_length + float(np.linalg.norm(T_prev_new[:3, 3]))
-        self._nodes.append(_Node(i, T_world_new, view, path_length=path))
+        turned = prev.turned_deg + pose_change(np.eye(4), T_prev_new)[1]
+        self._nodes.append(_Node(i, T_world_new, view, path_length=path, turned_deg=turned))
         self.attach(i, new_pos, np.eye(4))
         self._edges.append(Edge(new_pos, prev_pos, T_prev_new, info, False))
         timings["keyframe"] = timings.get("keyframe", 0.0) + time.perf_counter() - t0
@@ -232,7 +237,8 @@ class KeyframeGraph:
         # The previous keyframe's search first: this one's candidates depend on its edges.
         messages, loops = self.collect(i, timings)
         candidates = [
-            (p, self._nodes[p].view, self._nodes[p].T_world_camera, self._nodes[p].path_length, new_pos - p >= cfg.loop_min_keyframe_gap)
+            (p, self._nodes[p].view, self._nodes[p].T_world_camera, self._nodes[p].path_length, self._nodes[p].turned_deg,
+             new_pos - p >= cfg.loop_min_keyframe_gap)
             for p in self._candidates(new_pos, prev_pos)
         ]
         if candidates and self._background:
@@ -240,9 +246,9 @@ class KeyframeGraph:
                 raise RuntimeError("KeyframeGraph: closed, no new edge search can start")
             if self._executor is None:
                 self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gs4-edge-search")
-            self._pending = _EdgeSearch(new_pos, i, self._executor.submit(self._search_edges, view, T_world_new, path, candidates))
+            self._pending = _EdgeSearch(new_pos, i, self._executor.submit(self._search_edges, view, T_world_new, path, turned, candidates))
         else:
-            self._pending = _EdgeSearch(new_pos, i, self._search_edges(view, T_world_new, path, candidates) if candidates else None)
+            self._pending = _EdgeSearch(new_pos, i, self._search_edges(view, T_world_new, path, turned, candidates) if candidates else None)
             msgs, lp = self.collect(i, timings)
             messages.extend(msgs)
             loops.extend(lp)
@@ -394,35 +400,49 @@ class KeyframeGraph:
             loop = [(score, p) for score, p in loop if p not in linked]
         return [p for _, p in local[: cfg.local_edges]] + [p for _, p in loop]
 
-    def _search_edges(self, view: View, T_world_new: np.ndarray, path: float, candidates: list[_Candidate]) -> tuple[list[_Accepted], float]:
+    def _search_edges(self, view: View, T_world_new: np.ndarray, path: float, turned: float, candidates: list[_Candidate]) -> tuple[list[_Accepted], float]:
         """Register a new keyframe (its view, T_world_camera [4, 4], keyframe path length in
-        metres) to candidate keyframes; the edges that pass every test, and the seconds taken.
+        metres and degrees) to candidate keyframes; the edges that pass every test, and the seconds taken.
 
         Runs in the background thread: it reads only its arguments and fixed settings, and
         changes no graph state.
         """
         t0 = time.perf_counter()
         cfg = self.config
-        reg_ = self._registrar
+        attempts = ("keyframe", "wide") if cfg.edge_wide_retry and cfg.method != "point_to_plane" else ("keyframe",)
         accepted: list[_Accepted] = []
-        for cand_pos, cand_view, T_world_cand, cand_path, is_loop in candidates:
+        for cand_pos, cand_view, T_world_cand, cand_path, cand_turned, is_loop in candidates:
             T_init = np.linalg.inv(T_world_cand) @ T_world_new
-            reg = reg_.register(view, cand_view, T_init, "keyframe")
-            if not reg.ok:
-                continue
-            ddt, ddr = pose_change(T_init, reg.T_target_source)
-            travelled = path - cand_path
-            if ddt > cfg.loop_max_correction_m + cfg.loop_correction_per_m * travelled:
-                continue
-            if ddr > cfg.loop_max_correction_deg + cfg.loop_correction_deg_per_m * travelled:
-                continue
-            cinfo = reg_.information(view, cand_view, reg.T_target_source)
-            if reg_.overlap(view, cinfo) < cfg.edge_min_overlap:
-                continue
-            if is_loop and not reg_.consistent_backwards(view, cand_view, reg.T_target_source):
-                continue
-            accepted.append((cand_pos, reg.T_target_source, cinfo, is_loop))
+            # A relocalised keyframe continues the chain of the keyframe it was found against, so
+            # the candidate's chain may run longer than the new keyframe's.
+            metres, degrees = abs(path - cand_path), abs(turned - cand_turned)
+            max_m = cfg.loop_max_correction_m + cfg.loop_correction_per_m * metres + cfg.loop_correction_m_per_deg * degrees
+            max_deg = cfg.loop_max_correction_deg + cfg.loop_correction_deg_per_m * metres + cfg.loop_correction_deg_per_deg * degrees
+            for levels in attempts:
+                converged, edge = self._verified_edge(view, cand_view, T_init, levels, max_m, max_deg)
+                if edge is not None:
+                    accepted.append((cand_pos, edge[0], edge[1], is_loop))
+                if converged:  # a converged registration that fails the overlap or forward-backward test is not retried
+                    break
         return accepted, time.perf_counter() - t0
+
+    def _verified_edge(self, view: View, cand_view: View, T_init: np.ndarray, levels: str, max_m: float,
+                       max_deg: float) -> tuple[bool, tuple[np.ndarray, np.ndarray] | None]:
+        """Register ``view`` onto ``cand_view`` from T_init [4, 4] (``keyframe`` or ``wide``
+        registration). Returns whether it converged (passed the inlier test and moved the
+        estimate by at most max_m metres / max_deg degrees) and, when it also overlaps enough
+        and passes the forward-backward check, the edge (T_cand_view [4, 4], information [6, 6])."""
+        reg_ = self._registrar
+        reg = reg_.register(view, cand_view, T_init, levels)
+        if not reg.ok:
+            return False, None
+        ddt, ddr = pose_change(T_init, reg.T_target_source)
+        if ddt > max_m or ddr > max_deg:
+            return False, None
+        info = reg_.information(view, cand_view, reg.T_target_source)
+        if reg_.overlap(view, info) < self.config.edge_min_overlap or not reg_.consistent_backwards(view, cand_view, reg.T_target_source):
+            return True, None
+        return True, (reg.T_target_source, info)
 
     def _solve(self, i: int) -> str:
         """Solve the keyframe pose graph and apply it when it converged; returns a message."""

@@ -110,30 +110,43 @@ class Registrar:
         self._o3c, self._o3od = o3c, o3od
         o3d.utility.set_max_threads(int(config.num_threads))
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-        self._method = o3od.Method.PointToPlane if config.method == "point_to_plane" else o3od.Method.Hybrid
         self._params = o3od.OdometryLossParams(config.depth_outlier_trunc, config.depth_huber_delta, config.intensity_huber_delta)
-        rel = _CONVERGENCE_RELATIVE_CHANGE
-        self._criteria = {
-            levels: [o3od.OdometryConvergenceCriteria(int(k), rel, rel) for k in iterations]
-            for levels, iterations in (("frame", config.iterations), ("keyframe", config.keyframe_iterations))
+        method = {"point_to_plane": o3od.Method.PointToPlane, "hybrid": o3od.Method.Hybrid}
+
+        def criteria(iterations: tuple[int, ...]) -> list:
+            return [o3od.OdometryConvergenceCriteria(int(k), _CONVERGENCE_RELATIVE_CHANGE, _CONVERGENCE_RELATIVE_CHANGE) for k in iterations]
+
+        #: levels -> [(Open3D method, convergence criteria per pyramid level)], run in turn.
+        self._stages = {
+            "frame": [(method[config.method], criteria(config.iterations))],
+            "keyframe": [(method[config.method], criteria(config.keyframe_iterations))],
+            "wide": [
+                (method["point_to_plane"], criteria(config.keyframe_iterations)),
+                (method[config.method], criteria(config.keyframe_refine_iterations)),
+            ],
         }
 
-    def register(self, source: View, target: View, T_init: np.ndarray, levels: Literal["frame", "keyframe"]) -> Registration:
+    def register(self, source: View, target: View, T_init: np.ndarray, levels: Literal["frame", "keyframe", "wide"]) -> Registration:
         """Register ``source`` onto ``target`` from T_init [4, 4] (T_target_source's initial
-        guess) with the iterations of frame tracking (``iterations``) or of keyframe
-        registrations (``keyframe_iterations``)."""
+        guess) with the tracker's residual (``method``) and the iterations of frame tracking
+        (``iterations``) or of keyframe registrations (``keyframe_iterations``); ``wide``:
+        point-to-plane first, which converges from centimetres and degrees farther than
+        hybrid, then ``method`` from its result (``keyframe_refine_iterations``). The inlier
+        test is the last stage's."""
         o3c, o3od = self._o3c, self._o3od
         cfg = self.config
         if not np.isfinite(T_init).all():
             return Registration(np.eye(4), 0.0, False, "non-finite initial guess")
+        T = np.ascontiguousarray(T_init, dtype=np.float64)
         try:
-            res = o3od.rgbd_odometry_multi_scale(
-                source.o3d()[0], target.o3d()[0], o3c.Tensor(source.K), o3c.Tensor(np.ascontiguousarray(T_init)),
-                1.0, float(cfg.depth_max), self._criteria[levels], self._method, self._params,
-            )
+            for method, criteria in self._stages[levels]:
+                res = o3od.rgbd_odometry_multi_scale(
+                    source.o3d()[0], target.o3d()[0], o3c.Tensor(source.K), o3c.Tensor(T),
+                    1.0, float(cfg.depth_max), criteria, method, self._params,
+                )
+                T = np.ascontiguousarray(res.transformation.numpy(), dtype=np.float64)
         except RuntimeError as exc:  # Open3D raises when no correspondence is left
             return Registration(np.eye(4), 0.0, False, f"Open3D odometry error: {str(exc).strip().splitlines()[-1]}")
-        T = res.transformation.numpy().astype(np.float64)
         fitness = float(res.fitness)
         if not np.isfinite(T).all() or not is_rigid(T, tol=1e-2):
             return Registration(np.eye(4), fitness, False, "non-finite or non-rigid transform")
