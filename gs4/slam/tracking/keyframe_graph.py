@@ -8,10 +8,11 @@ registered to nearby earlier keyframes (by camera distance and viewing angle): a
 edge is kept when the registration finds enough correspondences (``info[5, 5] / (W * H)``
 of Open3D's information matrix), moves the current estimate by no more than the drift
 plausible over the path between the two keyframes and the rotation along it, and passes a
-forward-backward check; a candidate at least ``loop_min_keyframe_gap`` keyframes back is a
-loop closure. The pose
-graph (Open3D ``PoseGraph`` + Levenberg-Marquardt ``global_optimization``; nodes hold
-``T_world_keyframe``, an edge (source s, target t) holds ``T_t_s``) is solved after every
+forward-backward check (a candidate that fails a test is registered once more, wide:
+point-to-plane first); a candidate at least ``loop_min_keyframe_gap`` keyframes back is a
+loop closure. The pose graph (Open3D ``PoseGraph`` + Levenberg-Marquardt
+``global_optimization``; nodes hold ``T_world_keyframe``, an edge (source s, target t)
+holds ``T_t_s``) is solved after every
 accepted loop closure and, once there are more than ``pose_graph_min_keyframes`` keyframes,
 after every new keyframe; a solve that does not converge (non-finite or jumping poses)
 keeps the previous poses and says so.
@@ -33,6 +34,7 @@ import time
 from collections.abc import KeysView
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -419,30 +421,29 @@ class KeyframeGraph:
             max_m = cfg.loop_max_correction_m + cfg.loop_correction_per_m * metres + cfg.loop_correction_m_per_deg * degrees
             max_deg = cfg.loop_max_correction_deg + cfg.loop_correction_deg_per_m * metres + cfg.loop_correction_deg_per_deg * degrees
             for levels in attempts:
-                converged, edge = self._verified_edge(view, cand_view, T_init, levels, max_m, max_deg)
+                edge = self._verified_edge(view, cand_view, T_init, levels, max_m, max_deg)
                 if edge is not None:
                     accepted.append((cand_pos, edge[0], edge[1], is_loop))
-                if converged:  # a converged registration that fails the overlap or forward-backward test is not retried
                     break
         return accepted, time.perf_counter() - t0
 
-    def _verified_edge(self, view: View, cand_view: View, T_init: np.ndarray, levels: str, max_m: float,
-                       max_deg: float) -> tuple[bool, tuple[np.ndarray, np.ndarray] | None]:
+    def _verified_edge(self, view: View, cand_view: View, T_init: np.ndarray, levels: Literal["keyframe", "wide"], max_m: float,
+                       max_deg: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Register ``view`` onto ``cand_view`` from T_init [4, 4] (``keyframe`` or ``wide``
-        registration). Returns whether it converged (passed the inlier test and moved the
-        estimate by at most max_m metres / max_deg degrees) and, when it also overlaps enough
-        and passes the forward-backward check, the edge (T_cand_view [4, 4], information [6, 6])."""
+        registration); the edge (T_cand_view [4, 4], information [6, 6]) when the result passes
+        the inlier test, moves the estimate by at most max_m metres / max_deg degrees, overlaps
+        enough and passes the forward-backward check, else None."""
         reg_ = self._registrar
         reg = reg_.register(view, cand_view, T_init, levels)
         if not reg.ok:
-            return False, None
+            return None
         ddt, ddr = pose_change(T_init, reg.T_target_source)
         if ddt > max_m or ddr > max_deg:
-            return False, None
+            return None
         info = reg_.information(view, cand_view, reg.T_target_source)
         if reg_.overlap(view, info) < self.config.edge_min_overlap or not reg_.consistent_backwards(view, cand_view, reg.T_target_source):
-            return True, None
-        return True, (reg.T_target_source, info)
+            return None
+        return reg.T_target_source, info
 
     def _solve(self, i: int) -> str:
         """Solve the keyframe pose graph and apply it when it converged; returns a message."""
