@@ -12,10 +12,9 @@ forward-backward check (a candidate that fails a test is registered once more, w
 point-to-plane first); a candidate at least ``loop_min_keyframe_gap`` keyframes back is a
 loop closure. The pose graph (Open3D ``PoseGraph`` + Levenberg-Marquardt
 ``global_optimization``; nodes hold ``T_world_keyframe``, an edge (source s, target t)
-holds ``T_t_s``) is solved after every
-accepted loop closure and, once there are more than ``pose_graph_min_keyframes`` keyframes,
-after every new keyframe; a solve that does not converge (non-finite or jumping poses)
-keeps the previous poses and says so.
+holds ``T_t_s``) is solved after every accepted loop closure and, once there are more than
+``pose_graph_min_keyframes`` keyframes, after every new keyframe; a solve that does not
+converge (non-finite or jumping poses) keeps the previous poses and says so.
 
 The registrations of a new keyframe (its *edge search*) may run in a background thread
 (``edge_search``): the next :meth:`KeyframeGraph.collect` waits for them and adds their
