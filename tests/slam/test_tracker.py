@@ -265,6 +265,7 @@ def test_a_candidate_edge_that_fails_is_retried_wide(icl_frames):
     assert any(new >= len(icl_frames) > old for new, old in loops[True]), loops
     assert not loops[False], loops
 
+
 def test_background_edge_search_adds_the_same_edges_one_frame_later(icl_frames):
     """edge_search = background registers each keyframe to its candidates in a thread; the
     next track call adds the edges, so the graph and trajectory are the ones inline search
