@@ -543,7 +543,8 @@ class SLAMWorker:
         w = self._config.panel_width
         h = max(1, int(round(frame.height * w / frame.width)))
         K = scale_intrinsics(frame.K, (frame.width, frame.height), (w, h))
-        view = system.render_view(T, K, w, h)
+        # Through the frame's exposure, so that the render and the input compare like for like.
+        view = system.render_view(T, K, w, h, exposure=system.exposure_of(int(frame.index)))
         return PanelImages(
             frame=int(frame.index),
             keyframe=self._shown_keyframe is not None,

@@ -1,7 +1,9 @@
 """Evaluation of a SLAM run the way the paper measures it.
 
 Rendering metrics (PSNR, SSIM, LPIPS where its weights exist, depth L1, 2D mIoU) on every
-``every``-th frame, rendered from the map at the estimated pose; ATE RMSE (cm) of the
+``every``-th frame, rendered from the map at the estimated pose through the frame's exposure (:meth:`SLAMSystem.exposure_of
+<gs4.slam.system.SLAMSystem.exposure_of>`: the mapped frames' fitted and optimised
+exposures, interpolated between them; the map's own colours for a baseline map); ATE RMSE (cm) of the
 estimated trajectory against the sequence's ground-truth / reference poses after rigid
 alignment; with ground-truth geometry, reconstruction accuracy / completion / completion
 ratio / F-score at 7 cm of the Gaussian centres (opacity >= 0.5) and 3D mIoU, against the
@@ -28,7 +30,7 @@ __all__ = ["evaluate_frame", "evaluate_run", "trajectory_error_cm"]
 
 
 def _frame_metrics(system, frame: Frame, T_world_camera: np.ndarray, semantics: bool) -> tuple[dict, torch.Tensor | None, tuple]:
-    view = system.render_view(T_world_camera, frame.K, frame.width, frame.height)
+    view = system.render_view(T_world_camera, frame.K, frame.width, frame.height, exposure=system.exposure_of(frame.index))
     pred = torch.from_numpy(view.rgb)[None]
     gt = torch.from_numpy(frame.rgb)[None]
     out = {

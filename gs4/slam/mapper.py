@@ -16,6 +16,8 @@ Once per frame, after prediction, :meth:`Mapper.integrate`:
    predictions), go through the Gaussian Refinement Network; their
    colours, scales, rotations, opacities and features are written back in place and their
    ``refine_count`` goes up by one.
+   A frame recorded at another exposure than the map's (:mod:`gs4.slam.exposure`) has its
+   predicted colours brought to the map's first.
 3. **Pruning.** Gaussians whose opacity is below ``prune_opacity`` (the paper's 0.005) are
    removed.
 
@@ -41,6 +43,7 @@ from gs4.errors import ConfigError, DataError
 from gs4.gaussians import GaussianMap, Gaussians
 from gs4.models.refiner import GaussianRefinementNetwork
 from gs4.render import rasterize
+from gs4.slam.exposure import check_exposure, to_map_colours
 
 __all__ = [
     "MapperConfig",
@@ -241,14 +244,17 @@ class Mapper:
 
     @torch.no_grad()
     def integrate(
-        self, frame: Frame, T_world_camera: np.ndarray, predicted: Gaussians, *, refine: bool = True, prune: bool = True
+        self, frame: Frame, T_world_camera: np.ndarray, predicted: Gaussians, *, refine: bool = True, prune: bool = True,
+        exposure: np.ndarray | None = None,
     ) -> MapUpdate:
         """Insert, refine and prune for one frame.
 
         frame: the RGB-D frame (its depth decides visibility); T_world_camera: [4, 4] the
         frame's camera-to-world pose; predicted: the predictor's Gaussians for this frame
         (world frame). ``refine=False`` skips the refiner (prediction-only ablation; also
-        when the mapper has none); ``prune=False`` keeps every Gaussian.
+        when the mapper has none); ``prune=False`` keeps every Gaussian. exposure: [6] the
+        frame's (gain r, g, b, bias r, g, b; :mod:`gs4.slam.exposure`), which the predicted
+        colours are taken out of; None: recorded at the map's exposure.
         """
         cfg = self.config
         dev = self.map.device
@@ -257,6 +263,8 @@ class Mapper:
         K = torch.as_tensor(frame.K, dtype=torch.float32, device=dev)
         depth_obs = torch.as_tensor(frame.depth, dtype=torch.float32, device=dev)
         predicted = predicted.to(dev)
+        if exposure is not None and len(predicted):
+            predicted = dataclasses.replace(predicted, colors=to_map_colours(predicted.colors, check_exposure(exposure, "integrate: exposure")))
         timings: dict[str, float] = {}
         touched: list[torch.Tensor] = []
 

@@ -10,7 +10,9 @@ rotations, opacity logits) and on one se(3) increment per pose, minimising
 
 Pose parameterisation: ``T_camera_world = se3_exp(xi) @ T0_camera_world`` with ``xi =
 (rho, omega)`` [V, 6] (translation first) a leaf tensor, i.e. an increment in the camera
-frame (well conditioned however far the camera is from the world origin). The optimised
+frame (well conditioned however far the camera is from the world origin). Each view's
+exposure (gain and bias per channel, :mod:`gs4.slam.exposure`) is applied to its render
+and optimised too (``lr_exposure``; 0 keeps them). The optimised
 Gaussians are written back into the :class:`~gs4.gaussians.GaussianMap` (``update`` of
 the rows that were optimised) and the refined ``T_world_camera`` are returned for the
 tracker (:meth:`gs4.slam.tracking.Tracker.apply_refined_poses`). "Gaussian-only" mode
@@ -95,6 +97,8 @@ class OptimiserConfig:
     lr_opacity_logits: float = 0.15
     lr_pose_translation: float = 5e-4
     lr_pose_rotation: float = 5e-4
+    #: Views' exposures (gains and biases; 0: fixed at what the caller gives).
+    lr_exposure: float = 1e-3
     #: Only Gaussians whose centre projects into at least one of the views (with this
     #: margin, a fraction of the image size) are optimised; the rest cannot get a gradient.
     cull_margin: float = 0.15
@@ -115,7 +119,7 @@ class OptimiserConfig:
         if not 0.0 <= self.ssim_weight <= 1.0:
             raise ConfigError(f"optimiser.ssim_weight: must lie in [0, 1], got {self.ssim_weight}")
         for name in ("rgb_weight", "depth_weight", "trigger_translation_m", "trigger_rotation_deg", "cull_margin", "near_plane",
-                     "lr_means", "lr_colors", "lr_log_scales", "lr_quats", "lr_opacity_logits", "lr_pose_translation", "lr_pose_rotation"):
+                     "lr_means", "lr_colors", "lr_log_scales", "lr_quats", "lr_opacity_logits", "lr_pose_translation", "lr_pose_rotation", "lr_exposure"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"optimiser.{name}: must be >= 0, got {getattr(self, name)}")
 
@@ -127,7 +131,8 @@ class OptimiseResult:
     T_world_cameras [V, 4, 4] float64: refined poses (the inputs when poses are fixed);
     losses: the loss at each iteration, before its step; ``num_gaussians``: how many map
     rows were optimised (and written back); ``touched_frame_ids`` [T] int64: the creating
-    frames of those rows (what a viewer must re-send).
+    frames of those rows (what a viewer must re-send); exposures [V, 6] float64: the views'
+    refined exposures (the inputs when they are fixed).
     """
 
     T_world_cameras: np.ndarray
@@ -136,6 +141,7 @@ class OptimiseResult:
     num_gaussians: int = 0
     frame_indices: list[int] = field(default_factory=list)
     touched_frame_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    exposures: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 
 def optimisation_loss(
@@ -173,19 +179,25 @@ def render_loss(
     depth: torch.Tensor,  # [V, H, W]
     config: OptimiserConfig,
     eps2d: float | None = None,
+    exposure: torch.Tensor | None = None,  # [V, 6] gain r, g, b, bias r, g, b
 ) -> torch.Tensor:
     """Render the Gaussians at ``se3_exp(xi) @ viewmats0`` (one batched call, 2D dilation
-    ``eps2d`` px^2, None: the renderer's 0.3) and return :func:`optimisation_loss`."""
+    ``eps2d`` px^2, None: the renderer's 0.3), through each view's exposure (None: as the map
+    is) and return :func:`optimisation_loss`."""
     from gs4.render import rasterize
     from gs4.render.projection import EPS2D
+    from gs4.slam.exposure import apply_exposure
 
     v, h, w, _ = rgb.shape
     assert xi.shape == (v, 6) and viewmats0.shape == (v, 4, 4) and Ks.shape == (v, 3, 3), (xi.shape, viewmats0.shape, Ks.shape)
     viewmats = (se3_exp(xi.to(viewmats0.dtype)) @ viewmats0).to(means.dtype)  # [V, 4, 4]
-    out_rgb, _, out_depth = rasterize(
+    out_rgb, out_alpha, out_depth = rasterize(
         means, quats, torch.exp(log_scales), torch.sigmoid(opacity_logits), colors, viewmats, Ks.to(means.dtype), w, h,
         near_plane=config.near_plane, backend=config.render_backend, K_convention="opencv", eps2d=EPS2D if eps2d is None else eps2d,
     )
+    if exposure is not None:
+        assert exposure.shape == (v, 6), exposure.shape
+        out_rgb = apply_exposure(out_rgb, out_alpha, exposure)
     return optimisation_loss(out_rgb, out_depth[..., 0], rgb.to(means.dtype), depth.to(means.dtype), config)
 
 
@@ -338,14 +350,19 @@ def optimise(
     iterations: int,
     config: OptimiserConfig,
     optimise_poses: bool | None = None,
+    exposures: np.ndarray | None = None,  # [V, 6]
 ) -> OptimiseResult:
-    """Take ``iterations`` Adam steps on the map's Gaussians (and the V poses) against ``frames``.
+    """Take ``iterations`` Adam steps on the map's Gaussians (and the V poses and exposures) against ``frames``.
 
     frames: V frames of one resolution (their rgb / depth are the targets, their K the
     intrinsics); T_world_cameras [V, 4, 4] the current pose estimates; optimise_poses:
-    None takes ``config.optimise_poses``. The map rows that can be seen are updated in
-    place (colours clamped to [0, 1], quaternions renormalised).
+    None takes ``config.optimise_poses``; exposures: the views' exposures [V, 6] (gain r,
+    g, b, bias r, g, b; :mod:`gs4.slam.exposure`), None: every view as the map is. The map
+    rows that can be seen are updated in place (colours clamped to [0, 1], quaternions
+    renormalised).
     """
+    from gs4.slam.exposure import BIAS_RANGE, GAIN_RANGE, IDENTITY
+
     t_start = time.perf_counter()
     if not frames:
         raise TrackingError("optimise: no frames given")
@@ -358,10 +375,20 @@ def optimise(
             raise TrackingError(f"optimise: frame {f.index} is {f.width}x{f.height}, frame {frames[0].index} is {w}x{h}; all views need one size")
     T0 = _check_poses(T_world_cameras, frames)
     indices = [int(f.index) for f in frames]
+    if exposures is None:
+        E0 = np.tile(IDENTITY, (len(frames), 1))
+    else:
+        E0 = np.asarray(exposures, dtype=np.float64)
+        if E0.shape != (len(frames), 6):
+            raise TrackingError(f"optimise: exposures must have shape [{len(frames)}, 6] (one per frame), got {list(E0.shape)}")
+        for v in range(len(frames)):
+            if not np.isfinite(E0[v]).all() or not (E0[v, :3] > 0).all():
+                raise TrackingError(f"optimise: frame {frames[v].index}: exposure must be 6 finite values with gains > 0 (gain r, g, b, bias r, g, b), "
+                                    f"got {np.array2string(E0[v], precision=4)}")
     timings: dict[str, float] = {"render": 0.0, "backward": 0.0, "step": 0.0}
     if iterations == 0 or len(gaussian_map) == 0:
         timings["total"] = time.perf_counter() - t_start
-        return OptimiseResult(T0.copy(), [], timings, 0, indices)
+        return OptimiseResult(T0.copy(), [], timings, 0, indices, exposures=E0.copy())
 
     device = gaussian_map.device
     factor = config.loss_downsample if min(h, w) >= config.loss_downsample else 1
@@ -377,7 +404,7 @@ def optimise(
     rows = _cull(g.means, Ks, viewmats0.float(), w, h, config)
     if rows.numel() == 0:
         timings["total"] = time.perf_counter() - t_start
-        return OptimiseResult(T0.copy(), [], timings, 0, indices)
+        return OptimiseResult(T0.copy(), [], timings, 0, indices, exposures=E0.copy())
     sub = g.select(rows)
     means = sub.means.detach().clone().requires_grad_(True)
     log_scales = sub.log_scales.detach().clone().requires_grad_(True)
@@ -394,6 +421,12 @@ def optimise(
     n_views = len(frames)
     rho = torch.zeros(n_views, 3, dtype=torch.float64, device=device, requires_grad=joint)
     omega = torch.zeros(n_views, 3, dtype=torch.float64, device=device, requires_grad=joint)
+    # Exposures enter only when the caller gave them: without, the loss is the plain one.
+    expo = None
+    if exposures is not None:
+        expo = torch.as_tensor(E0, dtype=torch.float32, device=device).requires_grad_(config.lr_exposure > 0)
+        if config.lr_exposure > 0:
+            groups.append({"params": [expo], "lr": config.lr_exposure})
     opt = torch.optim.Adam(groups, eps=1e-15)
     pose_opt = _PoseAdam([rho, omega], [config.lr_pose_translation, config.lr_pose_rotation]) if joint else None
 
@@ -408,7 +441,8 @@ def optimise(
         t0 = time.perf_counter()
         sel = order[(torch.arange(n_step, device=device) + it * n_step) % n_views] if subset else slice(None)  # [n_step] or all
         xi = torch.cat([rho, omega], dim=1)[sel]  # [n_step or V, 6]
-        loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi, viewmats0[sel], Ks[sel], rgb[sel], depth[sel], config, eps2d)
+        loss = render_loss(means, quats, log_scales, opacity_logits, colors, xi, viewmats0[sel], Ks[sel], rgb[sel], depth[sel], config, eps2d,
+                           None if expo is None else expo[sel])
         t1 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         rho.grad = omega.grad = None
@@ -440,12 +474,15 @@ def optimise(
         )
         finite = all(torch.isfinite(getattr(new, n)).all() for n in ("means", "log_scales", "quats", "opacity_logits", "colors"))
         T_new = invert_se3(se3_exp(torch.cat([rho, omega], dim=1)) @ viewmats0).cpu().numpy()
-        if not finite or not all(is_rigid(T) for T in T_new):
+        E_new = expo.detach().double().cpu().numpy() if expo is not None and config.lr_exposure > 0 else E0.copy()
+        E_new[:, :3] = np.clip(E_new[:, :3], *GAIN_RANGE)
+        E_new[:, 3:] = np.clip(E_new[:, 3:], *BIAS_RANGE)
+        if not finite or not np.isfinite(E_new).all() or not all(is_rigid(T) for T in T_new):
             raise TrackingError(f"optimise: the optimised Gaussians or poses of frames {indices} are not finite; the map was left unchanged")
         gaussian_map.update(rows, new)
     timings["total"] = time.perf_counter() - t_start
     touched = torch.unique(sub.frame_id).cpu().numpy().astype(np.int64)
-    return OptimiseResult(T_new if joint else T0.copy(), losses, timings, int(rows.numel()), indices, touched)
+    return OptimiseResult(T_new if joint else T0.copy(), losses, timings, int(rows.numel()), indices, touched, E_new)
 
 
 def apply_pose_corrections(

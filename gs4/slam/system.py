@@ -30,6 +30,7 @@ from gs4.gaussians import GaussianMap, Gaussians
 from gs4.render import rasterize
 from gs4.slam.baseline import BaselineMapper
 from gs4.slam.config import SystemConfig, check_stage
+from gs4.slam.exposure import IDENTITY, apply_exposure, check_exposure, exposure_at, relative_exposure
 from gs4.slam.mapper import Mapper
 from gs4.slam.tracking import PoseUpdate, make_tracker, pose_change
 
@@ -220,6 +221,8 @@ class SLAMSystem:
         self._stored: dict[int, KeptFrame] = {}
         #: Frame index -> the number of the last optimisation run that included it.
         self._optimised_in_run: dict[int, int] = {}
+        #: Frame index -> exposure [6] of the frames that inserted Gaussians (:mod:`gs4.slam.exposure`).
+        self._exposures: dict[int, np.ndarray] = {}
         self._optimisation_runs = 0
         self._last_frame: Frame | None = None
         self._last_T: np.ndarray | None = None
@@ -327,9 +330,12 @@ class SLAMSystem:
                 predicted = Gaussians.empty(self.map.num_classes, self.map.feature_dim, device=self.device)
             timings["prediction"] = waited + time.perf_counter() - t1
             t2 = time.perf_counter()
-            update = self.mapper.integrate(frame, T, predicted, refine=cfg.refine and self.refiner is not None)
+            exposure = self._frame_exposure(frame, T) if cfg.exposure and len(predicted) else None
+            update = self.mapper.integrate(frame, T, predicted, refine=cfg.refine and self.refiner is not None, exposure=exposure)
             timings["mapping"] = time.perf_counter() - t2
             added, pruned = update.added, update.pruned
+            if exposure is not None:
+                self._exposures[frame.index] = exposure
         else:
             timings["prediction"] = 0.0
             t2 = time.perf_counter()
@@ -415,6 +421,19 @@ class SLAMSystem:
                 changed.append(np.asarray(report.touched_frame_ids, np.int64))
         return np.unique(np.concatenate(changed)).astype(np.int64)
 
+    def _frame_exposure(self, frame: Frame, T_world_camera: np.ndarray) -> np.ndarray:
+        """The exposure [6] of a frame about to be mapped at T_world_camera [4, 4]: the latest
+        kept keyframe's, scaled by the gains between the two recordings
+        (:func:`gs4.slam.exposure.relative_exposure`); the map's own for the first."""
+        refs = [i for i in self._stored if i in self._exposures and i != frame.index]
+        if not refs:
+            return IDENTITY.copy()
+        ref = max(refs)
+        kept = self._stored[ref]
+        T_ref = self.trajectory().get(ref, kept.T_world_camera)
+        return relative_exposure(frame.rgb, frame.depth, frame.K, kept.rgb.astype(np.float32) * np.float32(1.0 / 255.0), kept.depth,
+                                 np.linalg.inv(T_ref) @ np.asarray(T_world_camera, dtype=np.float64), self._exposures[ref])
+
     # -- optimisation -----------------------------------------------------------------
     def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int, views_per_step: int = 0) -> OptimiseReport:
         """Top-k frames by pose change (or the latest and the least recently optimised keyframes) plus ``current``; poses fed back.
@@ -438,9 +457,15 @@ class SLAMSystem:
             self._optimised_in_run[i] = self._optimisation_runs
         frames = [f.frame() if isinstance(f, KeptFrame) else f for f in (known[i] for i in chosen)]
         Ts = np.stack([traj.get(i, self._last_T) for i in chosen])
+        exposures = np.stack([self.exposure_of(i) for i in chosen]) if self._exposures else None
         t0 = time.perf_counter()
-        result = optimise(self.map, frames, Ts, iterations, oc)
+        result = optimise(self.map, frames, Ts, iterations, oc, exposures=exposures)
         seconds = time.perf_counter() - t0
+        # The first mapped frame's exposure stays the map's own (it fixes the map's colours).
+        first = min(self._exposures) if self._exposures else None
+        for i, e in zip(chosen, result.exposures):
+            if i in self._exposures and i != first:
+                self._exposures[i] = e
         if oc.optimise_poses:
             try:
                 self.tracker.apply_refined_poses({i: np.asarray(T) for i, T in zip(chosen, result.T_world_cameras)})
@@ -460,6 +485,11 @@ class SLAMSystem:
         return report
 
     # -- reading the map ----------------------------------------------------------------
+    def exposure_of(self, index: int) -> np.ndarray:
+        """Frame ``index``'s exposure [6] (gain r, g, b, bias r, g, b; :func:`gs4.slam.exposure.exposure_at`
+        of the mapped frames'): what a render must go through to look like that frame."""
+        return exposure_at(self._exposures, index)
+
     def snapshot(self, frame_ids: np.ndarray | None = None) -> MapSnapshot:
         """Numpy copies of all Gaussians, or of those created by ``frame_ids`` [T]."""
         g = self.map.view()
@@ -489,8 +519,10 @@ class SLAMSystem:
             )
 
     @torch.no_grad()
-    def render_view(self, T_world_camera: np.ndarray, K: np.ndarray | None = None, width: int | None = None, height: int | None = None) -> RenderedView:
-        """Render RGB, depth, semantics and alpha of the map at a camera. T_world_camera [4, 4], K [3, 3]."""
+    def render_view(self, T_world_camera: np.ndarray, K: np.ndarray | None = None, width: int | None = None, height: int | None = None,
+                    exposure: np.ndarray | None = None) -> RenderedView:
+        """Render RGB, depth, semantics and alpha of the map at a camera. T_world_camera [4, 4], K [3, 3];
+        exposure [6]: the RGB through it (e.g. :meth:`exposure_of` a frame), None: the map's own colours."""
         from gs4.data.classes import UNLABELLED
 
         K = self.K if K is None else np.asarray(K)
@@ -505,6 +537,9 @@ class SLAMSystem:
         colors = torch.cat([g.colors, g.sem_logits], dim=-1) if g.num_classes else g.colors
         Ks = torch.as_tensor(K, dtype=torch.float32, device=dev)[None]
         out, alpha, depth = rasterize(g.means, g.quats, g.scales, g.opacities, colors, invert_se3(T)[None], Ks, w, h, K_convention="opencv")
+        rgb = out[..., :3]
+        if exposure is not None:
+            rgb = apply_exposure(rgb, alpha, torch.as_tensor(check_exposure(exposure, "render_view: exposure"), device=dev)[None])
         a = alpha[0, ..., 0]
         d = torch.where(a > 1e-3, depth[0, ..., 0] / a.clamp_min(1e-3), torch.zeros_like(a))
         if g.num_classes:
@@ -513,7 +548,7 @@ class SLAMSystem:
         else:
             sem = torch.full((h, w), UNLABELLED, dtype=torch.int64)
         return RenderedView(
-            rgb=out[0, ..., :3].clamp(0, 1).cpu().numpy(),
+            rgb=rgb[0].clamp(0, 1).cpu().numpy(),
             depth=d.cpu().numpy(),
             semantic=sem.cpu().numpy().astype(np.int64),
             alpha=a.cpu().numpy(),
@@ -531,6 +566,7 @@ class SLAMSystem:
             "num_gaussians_history": [list(h) for h in self.num_gaussians_history],
             "class_names": list(self.class_names),
             "stage": self._stage,
+            "exposures": {str(i): [float(v) for v in e] for i, e in sorted(self._exposures.items())},
             "K": self.K.tolist(),
             "width": self.width,
             "height": self.height,
@@ -561,6 +597,10 @@ class SLAMSystem:
         traj = decode_trajectory(meta["trajectory"])
         if last is None or last not in traj or last != last_frame.index:
             raise CheckpointError(f"{path}: its last processed frame is {last}, but frame {last_frame.index} was given to resume from")
+        try:
+            exposures = {int(i): check_exposure(e, f"exposure of frame {i}") for i, e in meta.get("exposures", {}).items()}
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise CheckpointError(f"{path}: 'exposures' must map frame indices to 6 numbers (gain r, g, b > 0, bias r, g, b): {exc}") from exc
         self.map.replace_all(g)
         self.tracker.close()
         self.tracker = make_tracker(replace(self.config.tracker, anchor_first_to_gt=True))
@@ -569,6 +609,7 @@ class SLAMSystem:
         if not track.ok:
             raise TrackingError(f"frame {last}: cannot restart tracking from the saved pose: {track.message}")
         self._prefix_trajectory = {i: T for i, T in traj.items() if i != last}
+        self._exposures = exposures
         self._stored = {last: KeptFrame.of(last_frame)}
         self._last_frame, self._last_T = last_frame, traj[last]
         self.frames_processed = int(meta.get("frames_processed", len(traj)))

@@ -173,7 +173,10 @@ class FakeSystem:
             self._traj[k][1, 3] += 0.01
         return FakeReport(touched_frame_ids=np.unique(self._frame_id), losses=[0.5 - 0.1 * j for j in range(iterations)], seconds=0.01)
 
-    def render_view(self, T_world_camera: np.ndarray, K: np.ndarray, width: int, height: int) -> FakeView:
+    def exposure_of(self, index: int) -> np.ndarray:
+        return np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
+    def render_view(self, T_world_camera: np.ndarray, K: np.ndarray, width: int, height: int, exposure: np.ndarray | None = None) -> FakeView:
         return FakeView(
             rgb=np.full((height, width, 3), 0.5, np.float32), depth=np.full((height, width), 2.0, np.float32),
             semantic=np.ones((height, width), np.int64), alpha=np.ones((height, width), np.float32),

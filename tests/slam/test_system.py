@@ -441,3 +441,49 @@ def test_the_predictor_runs_on_the_frames_predict_on_names(predict_on):
     assert {r.frame_index for r in results if r.added > 0} <= set(predicted)
     assert set(system.map.view().frame_id.tolist()) <= set(predicted)
     assert all(r.tracking_ok for r in results) and [r.eval["frame"] for r in results if r.eval] == list(range(0, 12, 2))
+
+
+def test_a_recording_that_brightens_gets_exposures_that_the_evaluation_and_a_resume_use(tmp_path):
+    """Frames recorded ever brighter (auto-exposure): each keyframe's fitted exposure follows,
+    the map keeps the first frame's colours, the evaluation renders through the exposures
+    (and is closer to the frames than without), and a saved map brings them back."""
+    import dataclasses
+
+    from gs4.errors import CheckpointError
+    from gs4.io import load_map, save_map
+
+    def brighter(f, k):  # 4 % brighter per frame, from a dimmer start that does not saturate
+        return dataclasses.replace(f, rgb=np.clip(0.7 * (1.0 + 0.04 * k) * f.rgb, 0, 1).astype(np.float32))
+
+    runs = {}
+    for on in (True, False):
+        system, seq = _system(**{"exposure": on, "predict_on": "every_frame"})
+        frames = [brighter(seq[i], i) for i in range(7)]
+        results = [system.step(f) for f in frames]
+        runs[on] = (system, frames, results)
+    system, frames, results = runs[True]
+    mapped = sorted(system._exposures)
+    assert mapped[0] == 0 and len(mapped) >= 3
+    np.testing.assert_allclose(system.exposure_of(0), [1, 1, 1, 0, 0, 0], atol=1e-6)
+    gains = [system.exposure_of(i)[:3].mean() for i in mapped]
+    assert all(b > a for a, b in zip(gains, gains[1:])) and gains[-1] > 1.1, gains
+    assert system.exposure_of(3)[:3].mean() > 1.05  # between mapped frames: interpolated
+    assert not runs[False][0]._exposures
+    psnr_on = np.mean([r.eval["psnr"] for r in results if r.eval is not None])
+    psnr_off = np.mean([r.eval["psnr"] for r in runs[False][2] if r.eval is not None])
+    assert psnr_on > psnr_off + 0.3, (psnr_on, psnr_off)
+    view = system.render_view(frames[6].T_world_camera, exposure=system.exposure_of(6))
+    plain = system.render_view(frames[6].T_world_camera)
+    assert view.rgb.mean() > plain.rgb.mean() * 1.1
+
+    system.save(tmp_path / "map.pt")
+    again, seq = _system(**{"tracker.kind": "gt"})
+    last = frames[system.last_frame_index]
+    again.resume(tmp_path / "map.pt", last)
+    for i in mapped:
+        np.testing.assert_allclose(again.exposure_of(i), system.exposure_of(i))
+    g, meta = load_map(tmp_path / "map.pt")
+    meta["exposures"] = {"2": [1.0, 0.0, 1.0, 0.0, 0.0, 0.0]}
+    save_map(tmp_path / "bad.pt", g, meta)
+    with pytest.raises(CheckpointError, match="exposures"):
+        _system()[0].resume(tmp_path / "bad.pt", last)
