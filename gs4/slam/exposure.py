@@ -32,6 +32,8 @@ IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 #: change a channel up to about twofold within a second; beyond this a fit saw other surfaces).
 GAIN_RANGE = (1.0 / 3.0, 3.0)
 BIAS_RANGE = (-0.5, 0.5)
+#: Fewest points a fit takes gains from.
+MIN_PIXELS = 200
 
 
 def check_exposure(e: np.ndarray, name: str = "exposure") -> np.ndarray:
@@ -46,7 +48,7 @@ def fit_exposure(
     reference: np.ndarray,  # [M, 3] colours of M points at the reference exposure
     observed: np.ndarray,  # [M, 3] the same points' colours at the exposure sought
     prior: np.ndarray,  # [6] the exposure taken without enough data, and whose bias is kept
-    min_pixels: int = 200,
+    min_pixels: int = MIN_PIXELS,
     solves: int = 4,
     max_pixels: int = 4000,
 ) -> np.ndarray:
@@ -103,7 +105,8 @@ def relative_exposure(
     stride: int = 2,
     depth_margin_m: float = 0.05,
     depth_margin_relative: float = 0.03,
-) -> np.ndarray:
+    return_pixels: bool = False,
+) -> np.ndarray | tuple[np.ndarray, int]:
     """The new frame's exposure [6] from an earlier frame's: every ``stride``-th pixel of the new
     frame with depth is moved into the earlier frame (its depth and the relative pose); where
     it lands on the same surface (the earlier depth there within ``depth_margin_m +
@@ -112,7 +115,8 @@ def relative_exposure(
 
     Two recordings of one surface: unlike a comparison with the map, nothing that the map or
     the predictor make of the colours enters, so errors do not feed back into later frames.
-    With too little overlap, the earlier exposure.
+    With too little overlap, the earlier exposure. ``return_pixels``: also the number of
+    pixels the gains came from (0 when there were too few).
     """
     ref_exposure = check_exposure(ref_exposure, "relative_exposure: ref_exposure")
     h, w = depth.shape
@@ -138,10 +142,13 @@ def relative_exposure(
     new_c = np.asarray(rgb, dtype=np.float64)[v[inside][same], u[inside][same]]
     ref_c = np.asarray(ref_rgb, dtype=np.float64)[vi[same], ui[same]]
     unclipped = (new_c > 0.02).all(1) & (new_c < 0.98).all(1) & (ref_c > 0.02).all(1) & (ref_c < 0.98).all(1)
+    n = int(unclipped.sum())
     gains = fit_exposure(ref_c[unclipped], new_c[unclipped], IDENTITY)[:3]
     out = ref_exposure.copy()
     out[:3] = np.clip(ref_exposure[:3] * gains, *GAIN_RANGE)
     out[3:] = ref_exposure[3:] * gains
+    if return_pixels:
+        return out, (n if n >= MIN_PIXELS else 0)
     return out
 
 

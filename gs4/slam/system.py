@@ -13,6 +13,7 @@ it for ``gs4 run`` and the viewer's worker thread) read it through :meth:`snapsh
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor, wait
 from collections.abc import Mapping
@@ -164,6 +165,10 @@ def rows_of_frames(frame_id: torch.Tensor, ids: np.ndarray) -> torch.Tensor:
     return torch.nonzero(torch.isin(frame_id, ids_t), as_tuple=False)[:, 0]
 
 
+#: Older keyframes, nearest in pose, that a frame's exposure is measured against besides the latest.
+EXPOSURE_OLD_REFERENCES = 2
+
+
 class SLAMSystem:
     """GS4 (or the per-scene baseline) over a stream of frames of one camera."""
 
@@ -221,8 +226,10 @@ class SLAMSystem:
         self._stored: dict[int, KeptFrame] = {}
         #: Frame index -> the number of the last optimisation run that included it.
         self._optimised_in_run: dict[int, int] = {}
-        #: Frame index -> exposure [6] of the frames that inserted Gaussians (:mod:`gs4.slam.exposure`).
+        #: Frame index -> exposure [6] of the frames that inserted Gaussians (:mod:`gs4.slam.exposure`),
+        #: and the measurement steps from the first frame its exposure rests on (:meth:`_frame_exposure`).
         self._exposures: dict[int, np.ndarray] = {}
+        self._exposure_steps: dict[int, float] = {}
         self._optimisation_runs = 0
         self._last_frame: Frame | None = None
         self._last_T: np.ndarray | None = None
@@ -330,7 +337,7 @@ class SLAMSystem:
                 predicted = Gaussians.empty(self.map.num_classes, self.map.feature_dim, device=self.device)
             timings["prediction"] = waited + time.perf_counter() - t1
             t2 = time.perf_counter()
-            exposure = self._frame_exposure(frame, T) if cfg.exposure and len(predicted) else None
+            exposure = self._measure_exposure(frame, T) if cfg.exposure and len(predicted) else None
             update = self.mapper.integrate(frame, T, predicted, refine=cfg.refine and self.refiner is not None, exposure=exposure)
             timings["mapping"] = time.perf_counter() - t2
             added, pruned = update.added, update.pruned
@@ -421,18 +428,43 @@ class SLAMSystem:
                 changed.append(np.asarray(report.touched_frame_ids, np.int64))
         return np.unique(np.concatenate(changed)).astype(np.int64)
 
-    def _frame_exposure(self, frame: Frame, T_world_camera: np.ndarray) -> np.ndarray:
-        """The exposure [6] of a frame about to be mapped at T_world_camera [4, 4]: the latest
-        kept keyframe's, scaled by the gains between the two recordings
-        (:func:`gs4.slam.exposure.relative_exposure`); the map's own for the first."""
-        refs = [i for i in self._stored if i in self._exposures and i != frame.index]
+    def _measure_exposure(self, frame: Frame, T_world_camera: np.ndarray) -> np.ndarray:
+        """The exposure [6] of a frame about to be mapped at T_world_camera [4, 4]
+        (:func:`gs4.slam.exposure.relative_exposure`), and the steps it rests on recorded:
+        measured against the latest kept keyframe and the ``EXPOSURE_OLD_REFERENCES`` older
+        ones nearest in pose, each measurement scaling that keyframe's exposure, and the
+        results averaged (log gains) with weights 1 / (s + 1), s being the steps of
+        measurement from the first keyframe that a reference's exposure rests on (the new
+        frame's s: 1 / the sum of the weights). A chain of measurements drifts with its
+        length: a camera back where the first keyframes were is measured against them, not
+        only along the whole way it came. The map's own exposure for the first frame."""
+        traj = self.trajectory()
+        refs = [i for i in self._stored if i in self._exposures and i in traj and i != frame.index]
         if not refs:
+            self._exposure_steps[frame.index] = 0.0
             return IDENTITY.copy()
-        ref = max(refs)
-        kept = self._stored[ref]
-        T_ref = self.trajectory().get(ref, kept.T_world_camera)
-        return relative_exposure(frame.rgb, frame.depth, frame.K, kept.rgb.astype(np.float32) * np.float32(1.0 / 255.0), kept.depth,
-                                 np.linalg.inv(T_ref) @ np.asarray(T_world_camera, dtype=np.float64), self._exposures[ref])
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        latest = max(refs)
+
+        def distance(i: int) -> float:  # 1 m ~ 45 degrees, as the tracker ranks its candidates
+            cos = float(np.clip(traj[i][:3, 2] @ T[:3, 2], -1.0, 1.0))
+            return float(np.linalg.norm(traj[i][:3, 3] - T[:3, 3])) + math.degrees(math.acos(cos)) / 45.0
+
+        older = sorted((distance(i), i) for i in refs if i != latest)
+        chosen = [latest] + [i for d, i in older[:EXPOSURE_OLD_REFERENCES] if d < 1.0]
+        logs, weights = [], []
+        for ref in chosen:
+            kept = self._stored[ref]
+            e, n = relative_exposure(frame.rgb, frame.depth, frame.K, kept.rgb.astype(np.float32) * np.float32(1.0 / 255.0), kept.depth,
+                                     np.linalg.inv(traj[ref]) @ T, self._exposures[ref], return_pixels=True)
+            if n == 0 and ref != latest:  # no overlap: the latest keyframe's exposure still carries over
+                continue
+            logs.append(np.r_[np.log(e[:3]), e[3:]])
+            weights.append(1.0 / (self._exposure_steps.get(ref, 0.0) + 1.0))
+        w = np.asarray(weights)
+        fused = (w / w.sum()) @ np.asarray(logs)
+        self._exposure_steps[frame.index] = 1.0 / float(w.sum())
+        return np.r_[np.exp(fused[:3]), fused[3:]]
 
     # -- optimisation -----------------------------------------------------------------
     def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int, views_per_step: int = 0) -> OptimiseReport:
@@ -567,6 +599,7 @@ class SLAMSystem:
             "class_names": list(self.class_names),
             "stage": self._stage,
             "exposures": {str(i): [float(v) for v in e] for i, e in sorted(self._exposures.items())},
+            "exposure_steps": {str(i): float(n) for i, n in sorted(self._exposure_steps.items())},
             "K": self.K.tolist(),
             "width": self.width,
             "height": self.height,
@@ -599,8 +632,10 @@ class SLAMSystem:
             raise CheckpointError(f"{path}: its last processed frame is {last}, but frame {last_frame.index} was given to resume from")
         try:
             exposures = {int(i): check_exposure(e, f"exposure of frame {i}") for i, e in meta.get("exposures", {}).items()}
+            exposure_steps = {int(i): float(n) for i, n in meta.get("exposure_steps", {}).items()}
         except (ValueError, TypeError, AttributeError) as exc:
-            raise CheckpointError(f"{path}: 'exposures' must map frame indices to 6 numbers (gain r, g, b > 0, bias r, g, b): {exc}") from exc
+            raise CheckpointError(f"{path}: 'exposures' must map frame indices to 6 numbers (gain r, g, b > 0, bias r, g, b) and "
+                                  f"'exposure_steps' frame indices to numbers: {exc}") from exc
         self.map.replace_all(g)
         self.tracker.close()
         self.tracker = make_tracker(replace(self.config.tracker, anchor_first_to_gt=True))
@@ -609,7 +644,7 @@ class SLAMSystem:
         if not track.ok:
             raise TrackingError(f"frame {last}: cannot restart tracking from the saved pose: {track.message}")
         self._prefix_trajectory = {i: T for i, T in traj.items() if i != last}
-        self._exposures = exposures
+        self._exposures, self._exposure_steps = exposures, exposure_steps
         self._stored = {last: KeptFrame.of(last_frame)}
         self._last_frame, self._last_T = last_frame, traj[last]
         self.frames_processed = int(meta.get("frames_processed", len(traj)))

@@ -482,8 +482,27 @@ def test_a_recording_that_brightens_gets_exposures_that_the_evaluation_and_a_res
     again.resume(tmp_path / "map.pt", last)
     for i in mapped:
         np.testing.assert_allclose(again.exposure_of(i), system.exposure_of(i))
+    assert again._exposure_steps == system._exposure_steps
     g, meta = load_map(tmp_path / "map.pt")
     meta["exposures"] = {"2": [1.0, 0.0, 1.0, 0.0, 0.0, 0.0]}
     save_map(tmp_path / "bad.pt", g, meta)
     with pytest.raises(CheckpointError, match="exposures"):
         _system()[0].resume(tmp_path / "bad.pt", last)
+
+
+def test_a_camera_back_at_the_start_measures_its_exposure_against_the_first_keyframes_too():
+    """The exposure of a frame is measured against the latest keyframe and the nearest older
+    ones, weighted by how many measurements each one's own exposure rests on: a frame back
+    at the first keyframe's view comes out near the first keyframe's exposure even when the
+    chain of measurements that led there drifted."""
+    system, seq = _system()
+    for i in range(0, 60, 10):  # far enough apart that each frame is a keyframe
+        system.step(seq[i])
+    latest = max(system._exposures)
+    assert system._exposure_steps[0] == 0 and system._exposure_steps[latest] > 0
+    drifted = system._exposures[latest].copy()
+    drifted[:3] *= 1.3  # as if the chain had drifted by 30 %
+    system._exposures[latest] = drifted
+    back = system._measure_exposure(seq[0], seq[0].T_world_camera)
+    only_latest = drifted[:3].mean()
+    assert abs(back[:3].mean() - 1.0) < 0.5 * abs(only_latest - 1.0), (back, drifted)
