@@ -102,13 +102,13 @@ def relative_exposure(
     ref_depth: np.ndarray,  # [H, W]
     T_ref_new: np.ndarray,  # [4, 4] the new camera in the earlier one's frame
     ref_exposure: np.ndarray,  # [6] the earlier frame's exposure
-    stride: int = 2,
+    stride: int = 0,
     depth_margin_m: float = 0.05,
     depth_margin_relative: float = 0.03,
     return_pixels: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, int]:
-    """The new frame's exposure [6] from an earlier frame's: every ``stride``-th pixel of the new
-    frame with depth is moved into the earlier frame (its depth and the relative pose); where
+    """The new frame's exposure [6] from an earlier frame's: every ``stride``-th pixel (0: the
+    stride that leaves about 80 x 60) of the new frame with depth is moved into the earlier frame (its depth and the relative pose); where
     it lands on the same surface (the earlier depth there within ``depth_margin_m +
     depth_margin_relative * depth``), the two frames' colours give the gain per channel that
     changed between them (:func:`fit_exposure`), which scales the earlier exposure.
@@ -122,6 +122,7 @@ def relative_exposure(
     h, w = depth.shape
     assert rgb.shape == (h, w, 3) and ref_rgb.shape == (h, w, 3) and ref_depth.shape == (h, w), (rgb.shape, ref_rgb.shape, ref_depth.shape)
     assert np.shape(K) == (3, 3) and np.shape(T_ref_new) == (4, 4), (np.shape(K), np.shape(T_ref_new))
+    stride = stride if stride > 0 else max(1, w // 80)
     v, u = np.mgrid[0:h:stride, 0:w:stride]
     z = np.nan_to_num(np.asarray(depth, dtype=np.float64)[v, u])
     ok = z > 0
