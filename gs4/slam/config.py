@@ -142,7 +142,7 @@ class SystemConfig:
     #: Predict, render and evaluate class labels (False: class logits are zero).
     semantics: bool = True
     #: Give each mapped frame an exposure (gain and bias per channel) relative to the map's
-    #: colours, fitted when it is mapped and optimised with the map; renders for a frame go
+    #: colours, measured when it is mapped and optimised with the map; renders for a frame go
     #: through it (:mod:`gs4.slam.exposure`). False: every frame as recorded at one exposure.
     exposure: bool = True
     #: Optimisation runs when the sequence ends (``SLAMSystem.finish``), over the latest and the

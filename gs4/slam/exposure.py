@@ -107,11 +107,12 @@ def relative_exposure(
     depth_margin_relative: float = 0.03,
     return_pixels: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, int]:
-    """The new frame's exposure [6] from an earlier frame's: every ``stride``-th pixel (0: the
-    stride that leaves about 80 x 60) of the new frame with depth is moved into the earlier frame (its depth and the relative pose); where
-    it lands on the same surface (the earlier depth there within ``depth_margin_m +
-    depth_margin_relative * depth``), the two frames' colours give the gain per channel that
-    changed between them (:func:`fit_exposure`), which scales the earlier exposure.
+    """The new frame's exposure [6] from an earlier frame's: every ``stride``-th pixel of the
+    new frame with depth (0: the stride that leaves about 80 x 60) is moved into the earlier
+    frame (its depth and the relative pose); where it lands on the same surface (the earlier
+    depth there within ``depth_margin_m + depth_margin_relative * depth``), the two frames'
+    colours give the gain per channel that changed between them (:func:`fit_exposure`),
+    which scales the earlier exposure.
 
     Two recordings of one surface: unlike a comparison with the map, nothing that the map or
     the predictor make of the colours enters, so errors do not feed back into later frames.

@@ -1,6 +1,7 @@
 """Mapping: covisibility insertion, refinement and pruning.
 
-Once per frame, after prediction, :meth:`Mapper.integrate`:
+Once per frame, after prediction, :meth:`Mapper.integrate` (the predicted colours first
+brought to the map's exposure when the frame was recorded at another, :mod:`gs4.slam.exposure`):
 
 1. **Covisibility.** Renders the map's silhouette (accumulated alpha) and depth at the
    frame. A predicted Gaussian is inserted when the silhouette at its token pixel is below
@@ -16,8 +17,6 @@ Once per frame, after prediction, :meth:`Mapper.integrate`:
    predictions), go through the Gaussian Refinement Network; their
    colours, scales, rotations, opacities and features are written back in place and their
    ``refine_count`` goes up by one.
-   A frame recorded at another exposure than the map's (:mod:`gs4.slam.exposure`) has its
-   predicted colours brought to the map's first.
 3. **Pruning.** Gaussians whose opacity is below ``prune_opacity`` (the paper's 0.005) are
    removed.
 

@@ -19,7 +19,7 @@ from gs4.gaussians import GaussianMap
 from gs4.slam.exposure import GAIN_RANGE, IDENTITY, apply_exposure, check_exposure, exposure_at, fit_exposure, relative_exposure, to_map_colours
 from gs4.slam.mapper import Mapper, MapperConfig
 from gs4.slam.optimiser import OptimiserConfig, optimise, render_loss
-from tests.slam.test_optimiser import C, F, _map, scene  # noqa: F401  (the ICL scene fixture)
+from tests.slam.test_optimiser import C, F, _map, assert_gradient_matches_central_differences, random_render_problem, scene  # noqa: F401  (the ICL scene fixture)
 
 TRUE = np.array([1.25, 0.9, 1.1, 0.03, -0.02, 0.05])
 #: What a camera changes between frames: exposure time and white balance, a gain per channel.
@@ -104,34 +104,15 @@ def test_bad_exposures_are_refused(scene):
 
 def test_exposure_gradient_matches_finite_differences():
     """d loss / d exposure through the render's gain and alpha-weighted bias and the loss, float64."""
-    gen = torch.Generator().manual_seed(0)
-    n, w, h = 80, 24, 18
-    means = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
-    quats = torch.randn(n, 4, generator=gen, dtype=torch.float64)
-    log_scales = torch.log(torch.rand(n, 3, generator=gen, dtype=torch.float64) * 0.1 + 0.05)
-    opacity_logits = torch.randn(n, generator=gen, dtype=torch.float64)
-    colors = torch.rand(n, 3, generator=gen, dtype=torch.float64)
-    Ks = torch.tensor([[[22.0, 0.0, 12.0], [0.0, 22.0, 9.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    means, quats, log_scales, opacity_logits, colors, Ks, rgb, depth = random_render_problem()
     vm0 = torch.eye(4, dtype=torch.float64)[None]
-    rgb = torch.rand(1, h, w, 3, generator=gen, dtype=torch.float64) * 2.0
-    depth = torch.rand(1, h, w, generator=gen, dtype=torch.float64) * 4.0
     cfg = OptimiserConfig(render_backend="reference", ssim_weight=0.2)
     xi = torch.zeros(1, 6, dtype=torch.float64)
 
     def loss_of(e):
         return render_loss(means, quats, log_scales, opacity_logits, colors, xi, vm0, Ks, rgb, depth, cfg, exposure=e)
 
-    e0 = torch.tensor([[1.1, 0.9, 1.2, 0.02, -0.03, 0.01]], dtype=torch.float64, requires_grad=True)
-    loss_of(e0).backward()
-    eps = 1e-6
-    fd = torch.zeros(6, dtype=torch.float64)
-    for k in range(6):
-        d = torch.zeros(1, 6, dtype=torch.float64)
-        d[0, k] = eps
-        with torch.no_grad():
-            fd[k] = (loss_of(e0 + d) - loss_of(e0 - d)) / (2 * eps)
-    assert e0.grad.abs().max() > 1e-3
-    torch.testing.assert_close(e0.grad[0], fd, rtol=1e-4, atol=1e-7)
+    assert_gradient_matches_central_differences(loss_of, torch.tensor([[1.1, 0.9, 1.2, 0.02, -0.03, 0.01]], dtype=torch.float64))
 
 
 def test_optimisation_moves_a_wrong_exposure_toward_the_truth(scene):

@@ -135,6 +135,35 @@ def test_gaussians_outside_every_view_are_left_alone(scene):
     torch.testing.assert_close(m.view().means[len(g):], far.means)
 
 
+def random_render_problem(n: int = 80, w: int = 24, h: int = 18) -> tuple[torch.Tensor, ...]:
+    """Random float64 Gaussians in front of a 24x18 camera and random targets, far from the L1
+    kink: means, quats, log_scales, opacity_logits, colors, Ks [1, 3, 3], rgb [1, h, w, 3], depth [1, h, w]."""
+    gen = torch.Generator().manual_seed(0)
+    means = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
+    quats = torch.randn(n, 4, generator=gen, dtype=torch.float64)
+    log_scales = torch.log(torch.rand(n, 3, generator=gen, dtype=torch.float64) * 0.1 + 0.05)
+    opacity_logits = torch.randn(n, generator=gen, dtype=torch.float64)
+    colors = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    Ks = torch.tensor([[[22.0, 0.0, 12.0], [0.0, 22.0, 9.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    rgb = torch.rand(1, h, w, 3, generator=gen, dtype=torch.float64) * 2.0
+    depth = torch.rand(1, h, w, generator=gen, dtype=torch.float64) * 4.0
+    return means, quats, log_scales, opacity_logits, colors, Ks, rgb, depth
+
+
+def assert_gradient_matches_central_differences(loss_of, x0: torch.Tensor, eps: float = 1e-6) -> None:
+    """Autograd's d loss_of / dx at x0 [1, K] (float64) is not ~0 and matches central differences."""
+    x = x0.detach().clone().requires_grad_(True)
+    loss_of(x).backward()
+    fd = torch.zeros(x0.shape[1], dtype=torch.float64)
+    for k in range(x0.shape[1]):
+        d = torch.zeros_like(x0)
+        d[0, k] = eps
+        with torch.no_grad():
+            fd[k] = (loss_of(x0 + d) - loss_of(x0 - d)) / (2 * eps)
+    assert x.grad.abs().max() > 1e-3
+    torch.testing.assert_close(x.grad[0], fd, rtol=1e-4, atol=1e-7)
+
+
 @pytest.mark.parametrize("backend", ["reference", "cpu"])
 def test_pose_gradient_matches_finite_differences(backend):
     """d loss / d xi through se3_exp, the renderer and the loss, in float64, vs central differences.
@@ -142,34 +171,15 @@ def test_pose_gradient_matches_finite_differences(backend):
     Random Gaussians in front of the camera and random targets keep every residual away
     from the L1 kink, so the loss is smooth at the scale of the differences.
     """
-    gen = torch.Generator().manual_seed(0)
-    n, w, h = 80, 24, 18
-    means = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
-    quats = torch.randn(n, 4, generator=gen, dtype=torch.float64)
-    log_scales = torch.log(torch.rand(n, 3, generator=gen, dtype=torch.float64) * 0.1 + 0.05)
-    opacity_logits = torch.randn(n, generator=gen, dtype=torch.float64)
-    colors = torch.rand(n, 3, generator=gen, dtype=torch.float64)
-    Ks = torch.tensor([[[22.0, 0.0, 12.0], [0.0, 22.0, 9.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    means, quats, log_scales, opacity_logits, colors, Ks, rgb, depth = random_render_problem()
     vm0 = se3_exp(torch.tensor([[0.02, -0.01, 0.03, 0.01, -0.02, 0.015]], dtype=torch.float64))
-    rgb = torch.rand(1, h, w, 3, generator=gen, dtype=torch.float64) * 2.0
-    depth = torch.rand(1, h, w, generator=gen, dtype=torch.float64) * 4.0
     depth[0, :3] = 0.0  # missing depth is ignored
     cfg = OptimiserConfig(render_backend=backend, ssim_weight=0.2)
 
     def loss_of(xi):
         return render_loss(means, quats, log_scales, opacity_logits, colors, xi, vm0, Ks, rgb, depth, cfg)
 
-    xi = torch.zeros(1, 6, dtype=torch.float64, requires_grad=True)
-    loss_of(xi).backward()
-    eps = 1e-6
-    fd = torch.zeros(6, dtype=torch.float64)
-    for k in range(6):
-        e = torch.zeros(1, 6, dtype=torch.float64)
-        e[0, k] = eps
-        with torch.no_grad():
-            fd[k] = (loss_of(e) - loss_of(-e)) / (2 * eps)
-    assert xi.grad.abs().max() > 1e-3
-    torch.testing.assert_close(xi.grad[0], fd, rtol=1e-4, atol=1e-7)
+    assert_gradient_matches_central_differences(loss_of, torch.zeros(1, 6, dtype=torch.float64))
 
 
 def test_apply_pose_corrections_moves_gaussians_with_their_frame(scene):
