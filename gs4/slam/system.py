@@ -227,7 +227,7 @@ class SLAMSystem:
         #: Frame index -> the number of the last optimisation run that included it.
         self._optimised_in_run: dict[int, int] = {}
         #: Frame index -> exposure [6] of the frames that inserted Gaussians (:mod:`gs4.slam.exposure`),
-        #: and the measurement steps from the first frame its exposure rests on (:meth:`_frame_exposure`).
+        #: and the measurement steps from the first frame its exposure rests on (:meth:`_measure_exposure`).
         self._exposures: dict[int, np.ndarray] = {}
         self._exposure_steps: dict[int, float] = {}
         self._optimisation_runs = 0
