@@ -23,6 +23,8 @@ from typing import Mapping
 import numpy as np
 import torch
 
+from gs4.camera import backproject_depth, project_points
+
 __all__ = ["IDENTITY", "GAIN_RANGE", "BIAS_RANGE", "check_exposure", "fit_exposure", "relative_exposure", "to_map_colours", "apply_exposure",
            "exposure_at"]
 
@@ -124,25 +126,23 @@ def relative_exposure(
     assert rgb.shape == (h, w, 3) and ref_rgb.shape == (h, w, 3) and ref_depth.shape == (h, w), (rgb.shape, ref_rgb.shape, ref_depth.shape)
     assert np.shape(K) == (3, 3) and np.shape(T_ref_new) == (4, 4), (np.shape(K), np.shape(T_ref_new))
     stride = stride if stride > 0 else max(1, w // 80)
-    v, u = np.mgrid[0:h:stride, 0:w:stride]
-    z = np.nan_to_num(np.asarray(depth, dtype=np.float64)[v, u])
-    ok = z > 0
-    u, v, z = u[ok], v[ok], z[ok]
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    p = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], axis=1) @ T_ref_new[:3, :3].T + T_ref_new[:3, 3]
-    zr = p[:, 2]
+    # The strided pixels (s u', s v') are the pixels (u', v') of K with fx, fy, cx, cy / s.
+    z = torch.from_numpy(np.nan_to_num(np.asarray(depth)[::stride, ::stride].astype(np.float64)))
+    K_s = torch.as_tensor(np.asarray(K, dtype=np.float64)).clone()
+    K_s[:2] /= stride
+    pts = backproject_depth(z, K_s, torch.as_tensor(np.asarray(T_ref_new, dtype=np.float64)))  # [h', w', 3] in the earlier camera
+    v, u = np.nonzero(z.numpy() > 0)
+    uv, zr = project_points(pts[torch.from_numpy(v), torch.from_numpy(u)], torch.as_tensor(np.asarray(K, dtype=np.float64)), torch.eye(4, dtype=torch.float64))
+    uv, zr = uv.numpy(), zr.numpy()
     front = zr > 1e-3
-    ur = np.full(len(p), -1.0)
-    vr = np.full(len(p), -1.0)
-    ur[front] = fx * p[front, 0] / zr[front] + cx
-    vr[front] = fy * p[front, 1] / zr[front] + cy
-    ui, vi = np.rint(ur).astype(np.int64), np.rint(vr).astype(np.int64)
+    ui = np.where(front, np.rint(uv[:, 0]), -1).astype(np.int64)
+    vi = np.where(front, np.rint(uv[:, 1]), -1).astype(np.int64)
     inside = front & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
     ui, vi, zr = ui[inside], vi[inside], zr[inside]
-    zs = np.nan_to_num(np.asarray(ref_depth, dtype=np.float64)[vi, ui])
+    zs = np.nan_to_num(np.asarray(ref_depth)[vi, ui].astype(np.float64))
     same = (zs > 0) & (np.abs(zs - zr) <= depth_margin_m + depth_margin_relative * zr)
-    new_c = np.asarray(rgb, dtype=np.float64)[v[inside][same], u[inside][same]]
-    ref_c = np.asarray(ref_rgb, dtype=np.float64)[vi[same], ui[same]]
+    new_c = np.asarray(rgb)[stride * v[inside][same], stride * u[inside][same]].astype(np.float64)
+    ref_c = np.asarray(ref_rgb)[vi[same], ui[same]].astype(np.float64)
     unclipped = (new_c > 0.02).all(1) & (new_c < 0.98).all(1) & (ref_c > 0.02).all(1) & (ref_c < 0.98).all(1)
     n = int(unclipped.sum())
     gains = fit_exposure(ref_c[unclipped], new_c[unclipped], IDENTITY)[:3]

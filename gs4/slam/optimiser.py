@@ -361,7 +361,7 @@ def optimise(
     rows that can be seen are updated in place (colours clamped to [0, 1], quaternions
     renormalised).
     """
-    from gs4.slam.exposure import BIAS_RANGE, GAIN_RANGE, IDENTITY
+    from gs4.slam.exposure import BIAS_RANGE, GAIN_RANGE, IDENTITY, check_exposure
 
     t_start = time.perf_counter()
     if not frames:
@@ -382,9 +382,10 @@ def optimise(
         if E0.shape != (len(frames), 6):
             raise TrackingError(f"optimise: exposures must have shape [{len(frames)}, 6] (one per frame), got {list(E0.shape)}")
         for v in range(len(frames)):
-            if not np.isfinite(E0[v]).all() or not (E0[v, :3] > 0).all():
-                raise TrackingError(f"optimise: frame {frames[v].index}: exposure must be 6 finite values with gains > 0 (gain r, g, b, bias r, g, b), "
-                                    f"got {np.array2string(E0[v], precision=4)}")
+            try:
+                check_exposure(E0[v], f"optimise: frame {frames[v].index}: exposure")
+            except ValueError as exc:
+                raise TrackingError(str(exc)) from exc
     timings: dict[str, float] = {"render": 0.0, "backward": 0.0, "step": 0.0}
     if iterations == 0 or len(gaussian_map) == 0:
         timings["total"] = time.perf_counter() - t_start

@@ -13,7 +13,6 @@ it for ``gs4 run`` and the viewer's worker thread) read it through :meth:`snapsh
 from __future__ import annotations
 
 import importlib
-import math
 import time
 from concurrent.futures import ThreadPoolExecutor, wait
 from collections.abc import Mapping
@@ -34,6 +33,7 @@ from gs4.slam.config import SystemConfig, check_stage
 from gs4.slam.exposure import IDENTITY, apply_exposure, check_exposure, exposure_at, relative_exposure
 from gs4.slam.mapper import Mapper
 from gs4.slam.tracking import PoseUpdate, make_tracker, pose_change
+from gs4.slam.tracking.poses import view_distance
 
 __all__ = ["SLAMSystem", "StepResult", "OptimiseReport", "MapSnapshot", "RenderedView", "KeptFrame", "rows_of_frames", "follow_pose_updates"]
 #: Gaussians follow a pose correction larger than this (metres or degrees).
@@ -447,16 +447,16 @@ class SLAMSystem:
         latest = max(refs)
 
         def distance(i: int) -> float:  # 1 m ~ 45 degrees, as the tracker ranks its candidates
-            cos = float(np.clip(traj[i][:3, 2] @ T[:3, 2], -1.0, 1.0))
-            return float(np.linalg.norm(traj[i][:3, 3] - T[:3, 3])) + math.degrees(math.acos(cos)) / 45.0
+            metres, degrees = view_distance(traj[i], T)
+            return metres + degrees / 45.0
 
         older = sorted((distance(i), i) for i in refs if i != latest)
         chosen = [latest] + [i for d, i in older[:EXPOSURE_OLD_REFERENCES] if d < 1.0]
         logs, weights = [], []
         for ref in chosen:
-            kept = self._stored[ref]
-            e, n = relative_exposure(frame.rgb, frame.depth, frame.K, kept.rgb.astype(np.float32) * np.float32(1.0 / 255.0), kept.depth,
-                                     np.linalg.inv(traj[ref]) @ T, self._exposures[ref], return_pixels=True)
+            ref_frame = self._stored[ref].frame()
+            e, n = relative_exposure(frame.rgb, frame.depth, frame.K, ref_frame.rgb, ref_frame.depth, np.linalg.inv(traj[ref]) @ T,
+                                     self._exposures[ref], return_pixels=True)
             if n == 0 and ref != latest:  # no overlap: the latest keyframe's exposure still carries over
                 continue
             logs.append(np.r_[np.log(e[:3]), e[3:]])

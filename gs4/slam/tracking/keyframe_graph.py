@@ -28,7 +28,6 @@ without comparing trajectories.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import KeysView
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -40,7 +39,7 @@ import numpy as np
 from gs4.camera import is_rigid
 from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.interface import Corrections, PoseUpdate
-from gs4.slam.tracking.poses import orthonormalise, pose_change
+from gs4.slam.tracking.poses import orthonormalise, pose_change, view_distance
 from gs4.slam.tracking.registration import Registrar, View
 
 __all__ = ["Keyframe", "Edge", "KeyframeGraph"]
@@ -379,9 +378,7 @@ class KeyframeGraph:
         for p, node in enumerate(self._nodes[:new_pos]):
             if p == prev_pos:
                 continue
-            d = float(np.linalg.norm(node.T_world_camera[:3, 3] - new[:3, 3]))
-            cos = float(np.clip(node.T_world_camera[:3, 2] @ new[:3, 2], -1.0, 1.0))
-            ang = math.degrees(math.acos(cos))
+            d, ang = view_distance(node.T_world_camera, new)
             if d > cfg.loop_search_radius_m or ang > cfg.loop_max_angle_deg:
                 continue
             # Rank by a mix of distance and angle (1 m ~ 45 degrees).

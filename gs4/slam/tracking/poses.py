@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -9,7 +10,7 @@ import numpy as np
 from gs4.camera import is_rigid
 from gs4.errors import TrackingError
 
-__all__ = ["pose_change", "orthonormalise", "checked_pose"]
+__all__ = ["pose_change", "view_distance", "orthonormalise", "checked_pose"]
 
 
 def pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -17,6 +18,13 @@ def pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     d = np.linalg.inv(T_a) @ T_b
     cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.linalg.norm(d[:3, 3])), float(np.degrees(np.arccos(cos)))
+
+
+def view_distance(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Distance between two camera centres (metres) and angle between their optical axes
+    (degrees) of T_world_camera poses [4, 4]: how far apart two views are, whatever the roll."""
+    cos = float(np.clip(T_a[:3, 2] @ T_b[:3, 2], -1.0, 1.0))
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), math.degrees(math.acos(cos))
 
 
 def orthonormalise(T: np.ndarray) -> np.ndarray:
