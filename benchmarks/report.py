@@ -9,7 +9,7 @@ figures, and ``python benchmarks/run_all.py --full`` refreshes them all.
 
 Reporting is opt-in so that exploratory runs (other sizes, ``--set`` overrides) do not
 replace the documented figures by accident; the section name includes the variant a run
-measured (e.g. ``slam-640x480-gs4_640x480``), so variants get sections of their own.
+measured (e.g. ``slam-640x480-gs4_5iters``), so variants get sections of their own.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def add_report_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def section_name(*parts: object) -> str:
-    """A section name from parts such as ("slam", "640x480", "gs4_640x480"): lower case,
+    """A section name from parts such as ("slam", "640x480", "gs4_5iters"): lower case,
     joined by "-", anything but letters, digits, "_" and "." turned into "_"; empty parts
     are left out."""
     words = [re.sub(r"[^a-z0-9_.]+", "_", str(p).lower()).strip("_") for p in parts]

@@ -26,6 +26,8 @@ from pathlib import Path
 from report import RESULTS, ROOT
 
 ICL = os.environ.get("GS4_SHARED_DATA", "../shared/data") + "/icl_livingroom1_micro"
+TUM = os.environ.get("GS4_SHARED_DATA", "../shared/data") + "/rgbd_dataset_freiburg1_rpy_first120"
+SEVEN_SCENES = os.environ.get("GS4_SHARED_DATA", "../shared/data") + "/7scenes_redkitchen_first400"
 HELD_OUT = "synthetic:seed=1000001"
 
 # (step name, commands); each command is a list of arguments for python, run from the
@@ -34,9 +36,8 @@ FULL: list[tuple[str, list[list[str]]]] = [
     ("render", [["benchmarks/render.py", "--reps", "5"]]),
     ("slam", [["benchmarks/slam.py", "--data", f"{HELD_OUT},frames=100", ICL, "--frames", "60",
                "--methods", "gs4-1it", "gs4-5it", "baseline", "--out", "runs/bench_slam"]]),
-    ("slam640", [["benchmarks/slam.py", "--resolutions", "640x480", "--frames", "30", "--data", f"{HELD_OUT},frames=30", ICL,
-                  "--methods", "gs4-1it", "gs4-5it", "baseline", "--config", "static_configs/gs4_640x480.yaml",
-                  "--out", "runs/bench_slam640"]]),
+    ("slam640", [["benchmarks/slam.py", "--resolutions", "640x480", "--frames", "60", "--data", f"{HELD_OUT},frames=100", ICL, TUM, SEVEN_SCENES,
+                  "--methods", "gs4-1it", "gs4-5it", "baseline", "--out", "runs/bench_slam640"]]),
     ("memory", [["benchmarks/slam.py", "--memory", "1000", "--methods", "--out", "runs/bench_memory"]]),
     ("mapping", [["benchmarks/mapping.py", "ablation", "--stages"]]),
     ("mapping-timing", [["benchmarks/mapping.py", "timing", "--map-size", "100000"]]),

@@ -6,7 +6,7 @@ Runs ``gs4 run`` for each (sequence, resolution, method) and prints PSNR, SSIM, 
 
     python benchmarks/slam.py                       # held-out synthetic + ICL, 320x240
     python benchmarks/slam.py --resolutions 320x240 640x480 --frames 60
-    python benchmarks/slam.py --resolutions 640x480 --config static_configs/gs4_640x480.yaml
+    python benchmarks/slam.py --resolutions 640x480 --frames 60 --data ../shared/data/icl_livingroom1_micro
     python benchmarks/slam.py --memory 1000          # RSS at 100 / 500 / 1000 frames
 
 Each run's outputs stay under --out (metrics.json, plots, PLYs).

@@ -8,12 +8,13 @@ mapper: gs4
 # the PSNR on every held-out sequence. Turn it on with --refine or refine: true.
 refine: false
 semantics: true
-# When the sequence ends, final_optimise_runs more optimisation runs of final_optimise_length x
-# optimiser.iterations steps each, over the latest and the least recently optimised keyframes:
-# the frames after the last keyframe's run and the keyframes optimised longest ago get them.
-final_optimise_runs: 4
+# When the sequence ends, final_optimise_passes passes of the optimisation over every stored
+# keyframe and the last frame, the least recently optimised first, in runs over groups of
+# final_optimise_views_per_step of them (0: optimiser.views_per_step), each run taking
+# final_optimise_length x optimiser.iterations steps.
+final_optimise_passes: 4
 final_optimise_length: 1
-final_optimise_views_per_step: 0   # 0: every view at every step (optimiser.views_per_step)
+final_optimise_views_per_step: 0
 predictor:
   kind: learned
   checkpoint: ""

@@ -86,7 +86,7 @@ def test_every_shipped_system_config_loads():
     from gs4.slam.tracking import make_tracker
 
     configs = sorted(p for p in (Path(__file__).resolve().parents[1] / "static_configs").glob("*.yaml") if not p.name.startswith("train_"))
-    assert len(configs) >= 5, configs
+    assert len(configs) >= 4 and "base.yaml" in [p.name for p in configs], configs
     for path in configs:
         cfg = load_system_config(path)
         make_tracker(cfg.tracker).close()  # the tracker validates its own settings

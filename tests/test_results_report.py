@@ -38,7 +38,7 @@ def test_a_bad_section_name_is_refused(report, tmp_path):
 
 
 def test_section_names_from_parts(report):
-    assert report.section_name("slam", "640x480", "", "gs4_640x480", "tracker.edge_search=inline") == "slam-640x480-gs4_640x480-tracker.edge_search_inline"
+    assert report.section_name("slam", "640x480", "", "gs4_5iters", "tracker.edge_search=inline") == "slam-640x480-gs4_5iters-tracker.edge_search_inline"
 
 
 def test_the_command_shown_leaves_out_where_the_report_went(report):

@@ -145,14 +145,14 @@ class SystemConfig:
     #: colours, measured when it is mapped and optimised with the map; renders for a frame go
     #: through it (:mod:`gs4.slam.exposure`). False: every frame as recorded at one exposure.
     exposure: bool = True
-    #: Optimisation runs when the sequence ends (``SLAMSystem.finish``), over the latest and the
-    #: least recently optimised keyframes and the last frame, so that the frames after the last
-    #: keyframe's run and the keyframes optimised longest ago get the map's last word. Each run
-    #: takes ``final_optimise_length`` x ``optimiser.iterations`` steps; their time counts in the FPS.
-    final_optimise_runs: int = 4
+    #: Passes of the optimisation when the sequence ends (``SLAMSystem.finish``): each pass
+    #: goes over every stored keyframe and the last frame, the least recently optimised first,
+    #: in runs over groups of ``final_optimise_views_per_step`` of them (0:
+    #: ``optimiser.views_per_step``), each run taking ``final_optimise_length`` x
+    #: ``optimiser.iterations`` steps. A pass costs the same per keyframe at any sequence length;
+    #: its time counts in the FPS. 0: no final optimisation.
+    final_optimise_passes: int = 4
     final_optimise_length: int = 1
-    #: Views rendered per step of the final runs (0: ``optimiser.views_per_step``): a long final
-    #: run over few views per step costs what a short one over all views does.
     final_optimise_views_per_step: int = 0
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
@@ -167,12 +167,12 @@ class SystemConfig:
         check_stage(self.stage)
         if self.num_threads < 1:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
-        if self.final_optimise_runs < 0:
-            raise ConfigError(f"final_optimise_runs: expected >= 0 (0 = off), got {self.final_optimise_runs}")
+        if self.final_optimise_passes < 0:
+            raise ConfigError(f"final_optimise_passes: expected >= 0 (0 = off), got {self.final_optimise_passes}")
         if self.final_optimise_length < 1:
             raise ConfigError(f"final_optimise_length: expected >= 1 (steps per final run in multiples of optimiser.iterations), got {self.final_optimise_length}")
         if self.final_optimise_views_per_step < 0:
-            raise ConfigError(f"final_optimise_views_per_step: expected >= 0 (0 = optimiser.views_per_step), got {self.final_optimise_views_per_step}")
+            raise ConfigError(f"final_optimise_views_per_step: expected >= 0 (frames per final run; 0 = optimiser.views_per_step), got {self.final_optimise_views_per_step}")
 
 
 def load_system_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> SystemConfig:

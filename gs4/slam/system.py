@@ -365,7 +365,7 @@ class SLAMSystem:
 
             # After pose corrections (the paper's trigger) and after every new keyframe.
             if track.is_keyframe or needs_optimisation(track.correction_sizes, cfg.optimiser):
-                report = self._optimise(self.opt_iterations, track.correction_sizes, current=frame.index)
+                report = self._optimise(self.opt_iterations, self._select(track.correction_sizes, frame.index))
                 opt_iters = report.iterations
                 timings["optimisation"] = report.seconds
                 touched.append(report.touched_frame_ids)
@@ -409,24 +409,43 @@ class SLAMSystem:
     def finish(self) -> np.ndarray:
         """End of the sequence: the tracker completes what is still pending (the open3d
         tracker's edge search for its last keyframe, and the pose-graph solve that calls
-        for), Gaussians follow the keyframes it corrected, and ``final_optimise_runs`` runs of
-        the optimisation (``final_optimise_length`` x ``opt_iterations`` steps each) go over the
-        latest and the least recently optimised keyframes. Returns the creating-frame ids of the
-        Gaussians that changed [T] int64 (what a viewer must re-send)."""
+        for), Gaussians follow the keyframes it corrected, and ``final_optimise_passes`` passes
+        of the optimisation go over every stored keyframe and the last frame
+        (:meth:`final_optimise_groups`, ``final_optimise_length`` x ``opt_iterations`` steps
+        per run). Returns the creating-frame ids of the Gaussians that changed [T] int64 (what
+        a viewer must re-send)."""
         t0 = time.perf_counter()
         move = len(self.map) > 0
         done = self.tracker.finish()
         changed = [follow_pose_updates(self.map, done.pose_updates) if done.corrections and move else np.zeros(0, np.int64)]
         self.seconds["tracking"] += time.perf_counter() - t0
-        if self.config.mapper == "gs4" and self.opt_iterations > 0:  # optimise_now skips an empty map itself
-            for _ in range(self.config.final_optimise_runs):
-                try:
-                    report = self.optimise_now(self.config.final_optimise_length * self.opt_iterations, self.config.final_optimise_views_per_step)
-                except TrackingError as exc:  # the optimiser left the map as it was: keep it, note why
-                    self.failures.append(f"final optimisation stopped: {exc}")
-                    break
-                changed.append(np.asarray(report.touched_frame_ids, np.int64))
+        if self.config.mapper == "gs4" and self.opt_iterations > 0 and len(self.map) and self._last_frame is not None:
+            steps = self.config.final_optimise_length * self.opt_iterations
+            try:
+                for _ in range(self.config.final_optimise_passes):
+                    for group in self.final_optimise_groups():
+                        report = self._optimise(steps, group, views_per_step=len(group))
+                        self.seconds["optimisation"] += report.seconds
+                        changed.append(np.asarray(report.touched_frame_ids, np.int64))
+            except TrackingError as exc:  # the optimiser left the map as it was: keep it, note why
+                self.failures.append(f"final optimisation stopped: {exc}")
         return np.unique(np.concatenate(changed)).astype(np.int64)
+
+    def final_optimise_groups(self) -> list[list[int]]:
+        """One pass of the final optimisation: the last frame and the stored keyframes, the
+        least recently optimised first (never optimised first of all), in groups of
+        ``final_optimise_views_per_step`` frames (0: ``optimiser.views_per_step``; top_k + 1 when
+        that is 0 too), one optimisation run each, every view rendered at every step. A pass
+        gives every frame the same steps, however long the sequence."""
+        if self._last_frame is None:
+            return []
+        oc = self.config.optimiser
+        size = self.config.final_optimise_views_per_step or oc.views_per_step or oc.top_k + 1
+        traj = self.trajectory()
+        last = self._last_frame.index
+        rest = sorted((i for i in self._stored if i in traj and i != last), key=lambda i: (self._optimised_in_run.get(i, -1), i))
+        order = [last, *rest]
+        return [sorted(order[j:j + size]) for j in range(0, len(order), size)]
 
     def _measure_exposure(self, frame: Frame, T_world_camera: np.ndarray) -> np.ndarray:
         """The exposure [6] of a frame about to be mapped at T_world_camera [4, 4]
@@ -467,10 +486,21 @@ class SLAMSystem:
         return np.r_[np.exp(fused[:3]), fused[3:]]
 
     # -- optimisation -----------------------------------------------------------------
-    def _optimise(self, iterations: int, correction_sizes: dict[int, tuple[float, float]], current: int, views_per_step: int = 0) -> OptimiseReport:
-        """Top-k frames by pose change (or the latest and the least recently optimised keyframes) plus ``current``; poses fed back.
-        views_per_step > 0 overrides ``optimiser.views_per_step`` for this run."""
-        from gs4.slam.optimiser import optimise, select_frames
+    def _select(self, correction_sizes: dict[int, tuple[float, float]], current: int) -> list[int]:
+        """The frames of a run (:func:`gs4.slam.optimiser.select_frames`): the top-k by pose
+        change, or the latest and the least recently optimised keyframes, plus ``current``."""
+        from gs4.slam.optimiser import select_frames
+
+        traj = self.trajectory()
+        known = {i for i in self._stored if i in traj} | ({self._last_frame.index} if self._last_frame is not None else set())
+        sizes = {i: v for i, v in correction_sizes.items() if i in known}
+        keyframes = [i for i in self.keyframe_indices if i in known]
+        return [i for i in select_frames(sizes, current, self.config.optimiser, keyframes, self._optimised_in_run) if i in known]
+
+    def _optimise(self, iterations: int, chosen: list[int], views_per_step: int = 0) -> OptimiseReport:
+        """``iterations`` steps on the frames ``chosen`` (stored keyframes or the last frame); poses
+        and exposures fed back. views_per_step > 0 overrides ``optimiser.views_per_step`` for this run."""
+        from gs4.slam.optimiser import optimise
 
         oc = self.config.optimiser
         if views_per_step > 0:
@@ -480,8 +510,7 @@ class SLAMSystem:
         known: dict[int, KeptFrame | Frame] = {i: f for i, f in self._stored.items() if i in traj}
         if self._last_frame is not None:
             known[self._last_frame.index] = self._last_frame
-        sizes = {i: v for i, v in correction_sizes.items() if i in known}
-        chosen = [i for i in select_frames(sizes, current, oc, [i for i in self.keyframe_indices if i in known], self._optimised_in_run) if i in known]
+        chosen = [i for i in chosen if i in known]
         if not chosen:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
         self._optimisation_runs += 1
@@ -512,7 +541,7 @@ class SLAMSystem:
             raise GS4Error(f"optimise_now: iterations must be >= 1, got {iterations}")
         if not len(self.map) or self._last_frame is None:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
-        report = self._optimise(iterations, {}, current=self._last_frame.index, views_per_step=views_per_step)
+        report = self._optimise(iterations, self._select({}, self._last_frame.index), views_per_step=views_per_step)
         self.seconds["optimisation"] += report.seconds
         return report
 

@@ -137,54 +137,64 @@ def test_snapshot_render_stage_switch_and_optimise_now():
     assert after.shape == before.shape and not np.allclose(after, before)
 
 
-def test_final_optimise_runs_optimise_the_map_when_the_sequence_ends():
-    """finish() runs ``final_optimise_runs`` optimisations of ``final_optimise_length`` x iterations steps and reports what they changed."""
+def test_final_optimise_passes_go_over_every_keyframe_when_the_sequence_ends():
+    """finish() runs ``final_optimise_passes`` passes over the last frame and every stored keyframe,
+    the least recently optimised first, in runs over groups of ``final_optimise_views_per_step``
+    frames with ``final_optimise_length`` x iterations steps, and reports what they changed."""
     import gs4.slam.optimiser
+    from gs4.errors import TrackingError
 
-    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_runs": 2, "final_optimise_length": 3,
+    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_passes": 2, "final_optimise_length": 3,
                              "final_optimise_views_per_step": 2})
-    for i in range(4):
+    for i in range(16):
         system.step(seq[i])
+    keyframes = sorted(system.kept_keyframes)
+    assert len(keyframes) >= 4 and 15 not in keyframes
+    stale = min(keyframes, key=lambda i: (system._optimised_in_run.get(i, -1), i))
     before = system.snapshot()
     runs = system.optimisation_runs
     configured = system.config.optimiser.views_per_step
-    assert configured != 2
-    steps, views_per_step = [], []
-    real = system.optimise_now
-    system.optimise_now = lambda n, v=0: (steps.append(n), real(n, v))[1]
+    calls = []
     real_optimise = gs4.slam.optimiser.optimise
-    gs4.slam.optimiser.optimise = lambda *a, **k: (views_per_step.append(a[4].views_per_step), real_optimise(*a, **k))[1]
+    gs4.slam.optimiser.optimise = lambda *a, **k: (calls.append(([f.index for f in a[1]], a[3], a[4].views_per_step)), real_optimise(*a, **k))[1]
     try:
         changed = system.finish()
     finally:
         gs4.slam.optimiser.optimise = real_optimise
     after = system.snapshot()
-    assert system.optimisation_runs == runs + 2 and steps == [6, 6] and views_per_step == [2, 2]
+    frames = sorted(set(keyframes) | {15})
+    per_pass = -(-len(frames) // 2)
+    assert system.optimisation_runs == runs + 2 * per_pass == runs + len(calls)
+    assert all(steps == 6 and views == len(group) and len(group) <= 2 for group, steps, views in calls)
+    for p in range(2):  # every pass covers each frame once; the last frame and the stalest keyframe come first
+        groups = [group for group, _, _ in calls[p * per_pass:(p + 1) * per_pass]]
+        assert sorted(i for g in groups for i in g) == frames
+        assert set(groups[0]) == {15, stale}
     assert system.config.optimiser.views_per_step == configured  # the final runs' setting does not leak into the others
     assert system.seconds["optimisation"] > 0
     moved = np.any(before.rgb != after.rgb, axis=1) | np.any(before.means != after.means, axis=1)
     assert moved.sum() > 0.5 * len(moved)
     assert set(np.unique(after.frame_id[moved]).tolist()) <= set(changed.tolist())
     # off, nothing changes at the end
-    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_runs": 0})
+    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_passes": 0})
     for i in range(4):
         system.step(seq[i])
     before = system.snapshot()
     assert len(system.finish()) == 0
     assert np.array_equal(before.rgb, system.snapshot().rgb)
     # a failed final run keeps the map as it was and is noted, not raised
-    from gs4.errors import TrackingError
-
-    system.optimise_now = lambda n, v=0: (_ for _ in ()).throw(TrackingError("optimise: the loss became non-finite"))
-    system.config.final_optimise_runs = 2
+    system._optimise = lambda *a, **k: (_ for _ in ()).throw(TrackingError("optimise: the loss became non-finite"))
+    system.config.final_optimise_passes = 2
     assert len(system.finish()) == 0 and np.array_equal(before.rgb, system.snapshot().rgb)
     assert system.failures[-1] == "final optimisation stopped: optimise: the loss became non-finite"
-    with pytest.raises(Exception, match="final_optimise_runs"):
-        _system(final_optimise_runs=-1)
+    with pytest.raises(Exception, match="final_optimise_passes"):
+        _system(final_optimise_passes=-1)
     with pytest.raises(Exception, match="final_optimise_length"):
         _system(final_optimise_length=0)
     with pytest.raises(Exception, match="final_optimise_views_per_step"):
         _system(final_optimise_views_per_step=-1)
+    with pytest.raises(Exception, match="final_optimise_runs"):  # the earlier key is named, not ignored
+        _system(final_optimise_runs=4)
 
 
 def test_keyframes_are_kept_compact_for_the_optimisation():
