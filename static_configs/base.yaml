@@ -10,10 +10,10 @@ refine: false
 semantics: true
 # When the sequence ends, final_optimise_passes passes of the optimisation over every stored
 # keyframe and the last frame, the least recently optimised first, in runs over groups of
-# final_optimise_views_per_step of them (0: optimiser.views_per_step), each run taking
-# final_optimise_length x optimiser.iterations steps.
+# final_optimise_views_per_step of them (0: optimiser.views_per_step) of final_optimise_steps
+# steps each, at any optimiser.iterations.
 final_optimise_passes: 4
-final_optimise_length: 1
+final_optimise_steps: 1
 final_optimise_views_per_step: 0
 predictor:
   kind: learned

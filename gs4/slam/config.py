@@ -148,11 +148,11 @@ class SystemConfig:
     #: Passes of the optimisation when the sequence ends (``SLAMSystem.finish``): each pass
     #: goes over every stored keyframe and the last frame, the least recently optimised first,
     #: in runs over groups of ``final_optimise_views_per_step`` of them (0:
-    #: ``optimiser.views_per_step``), each run taking ``final_optimise_length`` x
-    #: ``optimiser.iterations`` steps. A pass costs the same per keyframe at any sequence length;
-    #: its time counts in the FPS. 0: no final optimisation.
+    #: ``optimiser.views_per_step``) of ``final_optimise_steps`` steps each, whatever
+    #: ``optimiser.iterations`` is: a pass costs the same per keyframe at any sequence length.
+    #: Its time counts in the FPS. 0: no final optimisation.
     final_optimise_passes: int = 4
-    final_optimise_length: int = 1
+    final_optimise_steps: int = 1
     final_optimise_views_per_step: int = 0
     predictor: PredictorRunConfig = field(default_factory=PredictorRunConfig)
     refiner: RefinerRunConfig = field(default_factory=RefinerRunConfig)
@@ -169,8 +169,8 @@ class SystemConfig:
             raise ConfigError(f"num_threads: expected >= 1, got {self.num_threads}")
         if self.final_optimise_passes < 0:
             raise ConfigError(f"final_optimise_passes: expected >= 0 (0 = off), got {self.final_optimise_passes}")
-        if self.final_optimise_length < 1:
-            raise ConfigError(f"final_optimise_length: expected >= 1 (steps per final run in multiples of optimiser.iterations), got {self.final_optimise_length}")
+        if self.final_optimise_steps < 1:
+            raise ConfigError(f"final_optimise_steps: expected >= 1 (optimiser steps per final run), got {self.final_optimise_steps}")
         if self.final_optimise_views_per_step < 0:
             raise ConfigError(f"final_optimise_views_per_step: expected >= 0 (frames per final run; 0 = optimiser.views_per_step), got {self.final_optimise_views_per_step}")
 

@@ -411,16 +411,15 @@ class SLAMSystem:
         tracker's edge search for its last keyframe, and the pose-graph solve that calls
         for), Gaussians follow the keyframes it corrected, and ``final_optimise_passes`` passes
         of the optimisation go over every stored keyframe and the last frame
-        (:meth:`final_optimise_groups`, ``final_optimise_length`` x ``opt_iterations`` steps
-        per run). Returns the creating-frame ids of the Gaussians that changed [T] int64 (what
-        a viewer must re-send)."""
+        (:meth:`final_optimise_groups`, ``final_optimise_steps`` steps per run). Returns the
+        creating-frame ids of the Gaussians that changed [T] int64 (what a viewer must re-send)."""
         t0 = time.perf_counter()
         move = len(self.map) > 0
         done = self.tracker.finish()
         changed = [follow_pose_updates(self.map, done.pose_updates) if done.corrections and move else np.zeros(0, np.int64)]
         self.seconds["tracking"] += time.perf_counter() - t0
         if self.config.mapper == "gs4" and self.opt_iterations > 0 and len(self.map) and self._last_frame is not None:
-            steps = self.config.final_optimise_length * self.opt_iterations
+            steps = self.config.final_optimise_steps
             try:
                 for _ in range(self.config.final_optimise_passes):
                     for group in self.final_optimise_groups():

@@ -140,11 +140,11 @@ def test_snapshot_render_stage_switch_and_optimise_now():
 def test_final_optimise_passes_go_over_every_keyframe_when_the_sequence_ends():
     """finish() runs ``final_optimise_passes`` passes over the last frame and every stored keyframe,
     the least recently optimised first, in runs over groups of ``final_optimise_views_per_step``
-    frames with ``final_optimise_length`` x iterations steps, and reports what they changed."""
+    frames of ``final_optimise_steps`` steps (whatever the iterations), and reports what they changed."""
     import gs4.slam.optimiser
     from gs4.errors import TrackingError
 
-    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_passes": 2, "final_optimise_length": 3,
+    system, seq = _system(**{"optimiser.iterations": 2, "final_optimise_passes": 2, "final_optimise_steps": 3,
                              "final_optimise_views_per_step": 2})
     for i in range(16):
         system.step(seq[i])
@@ -165,7 +165,7 @@ def test_final_optimise_passes_go_over_every_keyframe_when_the_sequence_ends():
     frames = sorted(set(keyframes) | {15})
     per_pass = -(-len(frames) // 2)
     assert system.optimisation_runs == runs + 2 * per_pass == runs + len(calls)
-    assert all(steps == 6 and views == len(group) and len(group) <= 2 for group, steps, views in calls)
+    assert all(steps == 3 and views == len(group) and len(group) <= 2 for group, steps, views in calls)
     for p in range(2):  # every pass covers each frame once; the last frame and the stalest keyframe come first
         groups = [group for group, _, _ in calls[p * per_pass:(p + 1) * per_pass]]
         assert sorted(i for g in groups for i in g) == frames
@@ -189,12 +189,13 @@ def test_final_optimise_passes_go_over_every_keyframe_when_the_sequence_ends():
     assert system.failures[-1] == "final optimisation stopped: optimise: the loss became non-finite"
     with pytest.raises(Exception, match="final_optimise_passes"):
         _system(final_optimise_passes=-1)
-    with pytest.raises(Exception, match="final_optimise_length"):
-        _system(final_optimise_length=0)
+    with pytest.raises(Exception, match="final_optimise_steps"):
+        _system(final_optimise_steps=0)
     with pytest.raises(Exception, match="final_optimise_views_per_step"):
         _system(final_optimise_views_per_step=-1)
-    with pytest.raises(Exception, match="final_optimise_runs"):  # the earlier key is named, not ignored
-        _system(final_optimise_runs=4)
+    for earlier in ("final_optimise_runs", "final_optimise_length"):  # keys of the earlier scheme are named, not ignored
+        with pytest.raises(Exception, match=earlier):
+            _system(**{earlier: 4})
 
 
 def test_keyframes_are_kept_compact_for_the_optimisation():
