@@ -4,10 +4,11 @@ Rendering metrics (PSNR, SSIM, LPIPS where its weights exist, depth L1, 2D mIoU)
 ``every``-th frame, rendered from the map at the estimated pose through the frame's
 exposure (:meth:`SLAMSystem.exposure_of <gs4.slam.system.SLAMSystem.exposure_of>`: the
 mapped frames' measured and optimised exposures, interpolated between them; the map's own
-colours for a baseline map); ATE RMSE (cm) of the estimated trajectory against the sequence's ground-truth / reference poses after rigid
-alignment; with ground-truth geometry, reconstruction accuracy / completion / completion
-ratio / F-score at 7 cm of the Gaussian centres (opacity >= 0.5) and 3D mIoU, against the
-ground-truth surface the evaluated frames observed (``reconstruction``, ``miou_3d``; see
+colours for a baseline map); ATE RMSE (cm) of the estimated trajectory against the
+sequence's ground-truth / reference poses after rigid alignment; with ground-truth
+geometry, reconstruction accuracy / completion / completion ratio / F-score at 7 cm of the
+Gaussian centres (opacity >= 0.5) and 3D mIoU, against the ground-truth surface the
+evaluated frames observed (``reconstruction``, ``miou_3d``; see
 :func:`gs4.metrics.observed_samples`) and against the whole mesh (``*_full_mesh``).
 """
 

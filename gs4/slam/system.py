@@ -365,7 +365,7 @@ class SLAMSystem:
 
             # After pose corrections (the paper's trigger) and after every new keyframe.
             if track.is_keyframe or needs_optimisation(track.correction_sizes, cfg.optimiser):
-                report = self._optimise(self.opt_iterations, self._select(track.correction_sizes, frame.index))
+                report = self._optimise(self.opt_iterations, correction_sizes=track.correction_sizes)
                 opt_iters = report.iterations
                 timings["optimisation"] = report.seconds
                 touched.append(report.touched_frame_ids)
@@ -440,9 +440,8 @@ class SLAMSystem:
             return []
         oc = self.config.optimiser
         size = self.config.final_optimise_views_per_step or oc.views_per_step or oc.top_k + 1
-        traj = self.trajectory()
         last = self._last_frame.index
-        rest = sorted((i for i in self._stored if i in traj and i != last), key=lambda i: (self._optimised_in_run.get(i, -1), i))
+        rest = sorted((i for i in self._optimisable(self.trajectory()) if i != last), key=lambda i: (self._optimised_in_run.get(i, -1), i))
         order = [last, *rest]
         return [sorted(order[j:j + size]) for j in range(0, len(order), size)]
 
@@ -485,31 +484,31 @@ class SLAMSystem:
         return np.r_[np.exp(fused[:3]), fused[3:]]
 
     # -- optimisation -----------------------------------------------------------------
-    def _select(self, correction_sizes: dict[int, tuple[float, float]], current: int) -> list[int]:
-        """The frames of a run (:func:`gs4.slam.optimiser.select_frames`): the top-k by pose
-        change, or the latest and the least recently optimised keyframes, plus ``current``."""
-        from gs4.slam.optimiser import select_frames
+    def _optimisable(self, traj: dict[int, np.ndarray]) -> dict[int, KeptFrame | Frame]:
+        """The frames an optimisation run can take: the stored keyframes with a pose in ``traj``, and the last frame."""
+        known: dict[int, KeptFrame | Frame] = {i: f for i, f in self._stored.items() if i in traj}
+        if self._last_frame is not None:
+            known[self._last_frame.index] = self._last_frame
+        return known
 
-        traj = self.trajectory()
-        known = {i for i in self._stored if i in traj} | ({self._last_frame.index} if self._last_frame is not None else set())
-        sizes = {i: v for i, v in correction_sizes.items() if i in known}
-        keyframes = [i for i in self.keyframe_indices if i in known]
-        return [i for i in select_frames(sizes, current, self.config.optimiser, keyframes, self._optimised_in_run) if i in known]
-
-    def _optimise(self, iterations: int, chosen: list[int], views_per_step: int = 0) -> OptimiseReport:
-        """``iterations`` steps on the frames ``chosen`` (stored keyframes or the last frame); poses
-        and exposures fed back. views_per_step > 0 overrides ``optimiser.views_per_step`` for this run."""
-        from gs4.slam.optimiser import optimise
+    def _optimise(self, iterations: int, chosen: list[int] | None = None, correction_sizes: dict[int, tuple[float, float]] | None = None,
+                  views_per_step: int = 0) -> OptimiseReport:
+        """``iterations`` steps on the frames ``chosen`` (None: :func:`gs4.slam.optimiser.select_frames`'
+        top-k by ``correction_sizes``, or the latest and the least recently optimised keyframes, plus
+        the last frame); poses and exposures fed back. views_per_step > 0 overrides
+        ``optimiser.views_per_step`` for this run."""
+        from gs4.slam.optimiser import optimise, select_frames
 
         oc = self.config.optimiser
         if views_per_step > 0:
             oc = replace(oc, views_per_step=views_per_step)
         traj = self.trajectory()
         # Kept keyframes become Frames only once chosen (a few per call, not every keyframe).
-        known: dict[int, KeptFrame | Frame] = {i: f for i, f in self._stored.items() if i in traj}
-        if self._last_frame is not None:
-            known[self._last_frame.index] = self._last_frame
-        chosen = [i for i in chosen if i in known]
+        known = self._optimisable(traj)
+        if chosen is None and self._last_frame is not None:
+            sizes = {i: v for i, v in (correction_sizes or {}).items() if i in known}
+            chosen = select_frames(sizes, self._last_frame.index, oc, [i for i in self.keyframe_indices if i in known], self._optimised_in_run)
+        chosen = [i for i in chosen or [] if i in known]
         if not chosen:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
         self._optimisation_runs += 1
@@ -540,7 +539,7 @@ class SLAMSystem:
             raise GS4Error(f"optimise_now: iterations must be >= 1, got {iterations}")
         if not len(self.map) or self._last_frame is None:
             return OptimiseReport(0, [], [], 0.0, np.zeros(0, np.int64))
-        report = self._optimise(iterations, self._select({}, self._last_frame.index), views_per_step=views_per_step)
+        report = self._optimise(iterations, views_per_step=views_per_step)
         self.seconds["optimisation"] += report.seconds
         return report
 
