@@ -14,10 +14,11 @@ import torch
 
 from gs4.camera import se3_exp
 from gs4.data import open_sequence
+from gs4.data.frame import Frame, resize_frame
 from gs4.errors import ConfigError, TrackingError
 from gs4.metrics import ate_rmse
 from gs4.slam.tracking import Corrections, GroundTruthTracker, Open3DTracker, TrackerConfig, make_tracker, pose_change
-from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, pyramid_down
+from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, shrink
 
 W, H = 160, 120
 
@@ -566,7 +567,7 @@ def test_frames_must_come_once_and_with_one_camera(icl_frames):
     "overrides, key",
     [({"keyframe_translation_m": -0.1}, "keyframe_translation_m"), ({"min_fitness": 1.5}, "min_fitness"), ({"iterations": ()}, "iterations"),
      ({"edge_max_fb_error_deg": -1.0}, "edge_max_fb_error_deg"), ({"loop_correction_deg_per_deg": 0.0}, "loop_correction_deg_per_deg"),
-     ({"keyframe_refine_iterations": (5, 0)}, "keyframe_refine_iterations")],
+     ({"keyframe_refine_iterations": (5, 0)}, "keyframe_refine_iterations"), ({"intensity_blur_sigma": -0.5}, "intensity_blur_sigma")],
 )
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):
@@ -644,29 +645,47 @@ def test_lost_first_frame_does_not_force_relocalisation_later(icl_frames):
     assert r.ok and "relocalis" not in r.message, r.message
 
 
-def test_frames_are_halved_onto_the_pixel_grid_of_opens3ds_coarser_levels():
-    """pyramid_down against a reference: depth subsampled at even pixels, colour the 5-tap
-    binomial filter (reflected border) at even pixels, K's first two rows halved, so that
-    a point at full-resolution pixel (2u, 2v) lands on (u, v)."""
+def test_the_odometry_reads_smoothed_colour_and_orb_the_unsmoothed_image():
+    """View.of with blur_sigma: the stored colour is the Gaussian-smoothed image (a bright
+    pixel spreads into its neighbours with a Gaussian's falloff, the total kept), the grey
+    image for ORB features is the frame's own; 0 stores the colour as given."""
+    rgb = np.zeros((15, 15, 3), np.float32)
+    rgb[7, 7] = 1.0
+    depth = np.ones((15, 15), np.float32)
+    K = np.array([[20.0, 0.0, 7.0], [0.0, 20.0, 7.0], [0.0, 0.0, 1.0]])
+    plain = View.of(0, rgb, depth, 1.0, K, True)
+    smooth = View.of(0, rgb, depth, 1.0, K, True, blur_sigma=1.0)
+    assert plain.rgb[7, 7, 0] == 255 and plain.rgb[7, 8, 0] == 0
+    np.testing.assert_array_equal(smooth.gray, plain.gray)
+    g = np.exp(-0.5 * np.arange(-3, 4) ** 2)
+    g /= g.sum()
+    centre = smooth.rgb[7, 7, 0] / 255.0
+    assert abs(centre - g[3] ** 2) < 0.01 and abs(smooth.rgb[7, 8, 0] / 255.0 - g[3] * g[4]) < 0.01
+    assert abs(smooth.rgb[..., 0].sum() / 255.0 - 1.0) < 0.05
+
+
+def test_frames_are_halved_as_the_datasets_resize_them():
+    """shrink against resize_frame: a frame halved for registration is the frame read at the
+    smaller size (colour area-averaged, depth nearest, K in the pixel-centre convention), odd
+    sizes rounded up; a missing depth is never averaged into its neighbours."""
     rng = np.random.default_rng(0)
     h, w = 12, 16
     rgb = rng.random((h, w, 3), dtype=np.float32)
     depth = rng.uniform(0.5, 3.0, (h, w)).astype(np.float32)
-    depth[3, 4] = 0.0
+    depth[::2, ::2][1, 2] = 0.0
     K = np.array([[20.0, 0.0, 7.5], [0.0, 21.0, 5.5], [0.0, 0.0, 1.0]])
-    small_rgb, small_depth, small_K = pyramid_down(rgb, depth, K, 1)
+    frame = Frame(rgb=rgb, depth=depth, K=K, index=0)
+    small_rgb, small_depth, small_K = shrink(rgb, depth, K, 1)
+    ref = resize_frame(frame, 8, 6)
     assert small_rgb.shape == (6, 8, 3) and small_depth.shape == (6, 8)
-    np.testing.assert_array_equal(small_depth, depth[::2, ::2])
-    np.testing.assert_allclose(small_K, [[10.0, 0.0, 3.75], [0.0, 10.5, 2.75], [0.0, 0.0, 1.0]])
-    taps = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
-    padded = np.pad(rgb.astype(np.float64), ((2, 2), (2, 2), (0, 0)), mode="reflect")
-    blurred = sum(t * padded[:, k : k + w] for k, t in enumerate(taps))
-    blurred = sum(t * blurred[k : k + h] for k, t in enumerate(taps))
-    np.testing.assert_allclose(small_rgb, blurred[::2, ::2], atol=1e-5)
-    # A point seen at full-resolution pixel (6, 4) projects onto (3, 2) with the halved K.
-    p = np.linalg.inv(K) @ np.array([6.0, 4.0, 1.0]) * 2.0
-    uv = small_K @ p
-    np.testing.assert_allclose(uv[:2] / uv[2], [3.0, 2.0])
+    np.testing.assert_allclose(small_rgb, ref.rgb, atol=1e-6)
+    np.testing.assert_array_equal(small_depth, ref.depth)
+    np.testing.assert_allclose(small_K, ref.K)
+    np.testing.assert_allclose(small_rgb[0, 0], rgb[:2, :2].reshape(-1, 3).mean(0), atol=1e-6)
+    assert small_depth[1, 2] == 0.0 and set(np.unique(small_depth)) <= set(np.unique(depth))
+    np.testing.assert_allclose(small_K, [[10.0, 0.0, 3.5], [0.0, 10.5, 2.5], [0.0, 0.0, 1.0]])
+    assert shrink(rgb[:11, :15], depth[:11, :15], K, 2)[1].shape == (3, 4)
+    assert shrink(rgb, depth, K, 0)[0] is rgb
     assert [halvings(width, 320) for width in (320, 321, 640, 1280)] == [0, 1, 1, 2] and halvings(640, 0) == 0
 
 

@@ -45,6 +45,10 @@ class TrackerConfig:
     depth_max: float = 6.0
     #: Correspondences farther apart than this (metres) are outliers.
     depth_outlier_trunc: float = 0.07
+    #: Gaussian smoothing (sigma, pixels of the registered image) of the colour the hybrid
+    #: odometry reads: a wider basin for its intensity term, which otherwise follows sensor
+    #: noise, blur and the aliasing of a resized image. 0: none.
+    intensity_blur_sigma: float = 0.5
     depth_huber_delta: float = 0.05
     intensity_huber_delta: float = 0.1
     #: A frame needs at least this fraction of pixels with valid depth to be tracked.
@@ -152,6 +156,8 @@ class TrackerConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise ConfigError(f"tracker.{name}: must be positive, got {v!r}")
+        if not self.intensity_blur_sigma >= 0:
+            raise ConfigError(f"tracker.intensity_blur_sigma: must be >= 0 (0 = no smoothing), got {self.intensity_blur_sigma!r}")
         for name in ("edge_max_fb_error_m", "edge_max_fb_error_deg"):
             v = getattr(self, name)
             if not v >= 0:

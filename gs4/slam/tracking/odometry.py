@@ -30,7 +30,7 @@ from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.interface import Corrections, Tracker, TrackResult
 from gs4.slam.tracking.keyframe_graph import KeyframeGraph
 from gs4.slam.tracking.poses import orthonormalise, pose_change
-from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, pyramid_down
+from gs4.slam.tracking.registration import Registrar, Registration, View, halvings, shrink
 from gs4.slam.tracking.relocalisation import Relocaliser
 
 __all__ = ["Open3DTracker"]
@@ -113,9 +113,9 @@ class Open3DTracker(Tracker):
             return self._lost(i, f"frame {i}: only {100 * frac:.1f}% of pixels have valid depth (need >= {100 * cfg.min_valid_depth_fraction:.1f}%)", timings, t_start)
         rgb, K = frame.rgb, self._K
         if self._halvings:
-            rgb, depth, K = pyramid_down(rgb, depth, K, self._halvings)
+            rgb, depth, K = shrink(rgb, depth, K, self._halvings)
             frac = float(((depth > 0) & (depth <= cfg.depth_max)).mean())
-        view = View.of(i, rgb, depth, frac, K, cfg.method == "hybrid")
+        view = View.of(i, rgb, depth, frac, K, cfg.method == "hybrid", cfg.intensity_blur_sigma)
         if not len(self._graph):
             return self._first_frame(frame, view, timings, t_start)
         self._graph.begin(i)

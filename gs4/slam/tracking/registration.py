@@ -17,7 +17,7 @@ from gs4.data.frame import rgb_to_uint8
 from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.poses import orthonormalise, pose_change
 
-__all__ = ["View", "Registration", "Registrar", "halvings", "pyramid_down"]
+__all__ = ["View", "Registration", "Registrar", "halvings", "shrink"]
 
 #: Open3D's default relative change of inlier RMSE and fitness that ends a pyramid level.
 _CONVERGENCE_RELATIVE_CHANGE = 1e-6
@@ -49,11 +49,18 @@ class View:
     _o3d: tuple[Any, Any] | None = field(default=None, repr=False)
 
     @classmethod
-    def of(cls, index: int, rgb: np.ndarray, depth: np.ndarray, usable: float, K: np.ndarray, hybrid: bool) -> "View":
+    def of(cls, index: int, rgb: np.ndarray, depth: np.ndarray, usable: float, K: np.ndarray, hybrid: bool, blur_sigma: float = 0.0) -> "View":
         """The view of frame ``index``: its colour [H, W, 3] float in [0, 1], its cleaned
-        depth [H, W] float32 (0 = missing) and intrinsics K [3, 3]."""
+        depth [H, W] float32 (0 = missing) and intrinsics K [3, 3]. The colour the odometry
+        reads is Gaussian-smoothed by ``blur_sigma`` pixels (0: as given); the ORB features
+        see the unsmoothed image."""
         assert rgb.shape[:2] == depth.shape and rgb.shape[2] == 3 and K.shape == (3, 3), (rgb.shape, depth.shape, K.shape)
-        return cls(int(index), rgb_to_uint8(rgb), np.ascontiguousarray(depth), usable, _gray(rgb), K, hybrid)
+        gray = _gray(rgb)
+        if blur_sigma > 0:
+            import cv2
+
+            rgb = cv2.GaussianBlur(np.ascontiguousarray(rgb, dtype=np.float32), (0, 0), blur_sigma)
+        return cls(int(index), rgb_to_uint8(rgb), np.ascontiguousarray(depth), usable, gray, K, hybrid)
 
     @property
     def num_pixels(self) -> int:
@@ -197,22 +204,24 @@ def halvings(width: int, max_width: int) -> int:
     return n
 
 
-def pyramid_down(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Colour [H, W, 3] float, depth [H, W] float32 metres (0 = missing) and K [3, 3] halved
-    ``times`` times, with the pixel grid of Open3D's own coarser odometry levels (pixel
-    ``2u`` becomes ``u``, K's first two rows halved): colour Gaussian-filtered and
-    subsampled (``cv2.pyrDown``), depth subsampled (a missing or edge depth is never
-    averaged into its neighbours)."""
+def shrink(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Colour [H, W, 3] float, depth [H, W] float32 metres (0 = missing) and K [3, 3] of a
+    frame halved ``times`` times (odd sizes rounded up), resized as the datasets resize a
+    frame (:func:`gs4.data.frame.resize_frame`: colour area-averaged, depth nearest, K in the
+    pixel-centre convention), so that a frame registered after halving is registered as the
+    same frame read at the smaller size would be."""
+    from gs4.data.frame import resize_depth, scale_intrinsics
+
+    h, w = depth.shape
+    sw, sh = w, h
+    for _ in range(times):
+        sw, sh = (sw + 1) // 2, (sh + 1) // 2
+    if (sw, sh) == (w, h):
+        return rgb, depth, K
     import cv2
 
-    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
-    depth = np.asarray(depth, dtype=np.float32)
-    K = np.asarray(K, dtype=np.float64).copy()
-    for _ in range(times):
-        rgb = cv2.pyrDown(rgb, dstsize=((rgb.shape[1] + 1) // 2, (rgb.shape[0] + 1) // 2))
-        depth = depth[::2, ::2]
-        K[:2] *= 0.5
-    return rgb, np.ascontiguousarray(depth, dtype=np.float32), K
+    small = cv2.resize(np.ascontiguousarray(rgb, dtype=np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+    return small, resize_depth(np.asarray(depth, dtype=np.float32), sw, sh), scale_intrinsics(np.asarray(K, dtype=np.float64), (w, h), (sw, sh))
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
