@@ -14,6 +14,11 @@ A sequence folder holds ``frame-XXXXXX.color.png`` (or ``.jpg``), ``frame-XXXXXX
 - Colour and depth come from two cameras; where their sizes differ but their aspect
   ratios agree (within :data:`ASPECT_TOLERANCE`), colour is resized to the depth resolution (the intrinsics are the depth
   image's) with a warning; other size pairs are rejected.
+- The two cameras are not registered to each other (the intrinsics are the depth
+  camera's): colour is warped onto the depth image by the scale and shift that
+  :func:`gs4.data.colour_alignment.estimate_colour_alignment` finds on
+  :data:`ALIGNMENT_FRAMES` frames spread over the sequence, when it finds one
+  (``gs4 info`` shows it).
 
 The dataset itself ships scene folders holding ``seq-01``, ``seq-02``, ...: open one
 sequence by its folder (``.../redkitchen/seq-01``); opening the scene folder is an error
@@ -31,6 +36,7 @@ import numpy as np
 
 from gs4.data.base import Sequence
 from gs4.data.calibration import defaults, read_intrinsics_txt
+from gs4.data.colour_alignment import ColourAlignment, estimate_colour_alignment
 from gs4.data.frame import Frame
 from gs4.data.imageio import check_depth, read_depth_png, read_pose_txt, read_rgb
 from gs4.errors import DataError
@@ -44,6 +50,8 @@ COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 #: Largest relative difference of the colour and depth aspect ratios that resizing accepts
 #: (0.5 % moves no pixel of a 640-wide image by more than about 1.6 pixels).
 ASPECT_TOLERANCE = 0.005
+#: Frames the colour-onto-depth warp is estimated on.
+ALIGNMENT_FRAMES = 8
 _FRAME_FILE = re.compile(r"^(frame-(\d+))\.(color|depth|pose)(\.[A-Za-z]+)$")
 _SEQ_FOLDER = re.compile(r"^seq-\d+$")
 
@@ -104,6 +112,7 @@ class SevenScenesSequence(Sequence):
         else:
             calibration = defaults(*SEVEN_SCENES_INTRINSICS, SEVEN_SCENES_SIZE, native, f"7-Scenes defaults (no {INTRINSICS_NAME})")
         self._warned_resize = False
+        self._alignment: ColourAlignment | None = None
         name = f"{self.path.parent.name}/{self.path.name}" if _SEQ_FOLDER.match(self.path.name) else self.path.name
         super().__init__(
             name=name,
@@ -118,7 +127,28 @@ class SevenScenesSequence(Sequence):
             has_labels=False,
         )
 
+    @property
+    def colour_alignment(self) -> ColourAlignment:
+        """The warp of colour onto depth (estimated on first use)."""
+        if self._alignment is None:
+            picks = np.unique(np.linspace(0, len(self) - 1, ALIGNMENT_FRAMES).round().astype(int))
+            self._alignment = estimate_colour_alignment([self._read(int(i)) for i in picks])
+        return self._alignment
+
+    def describe(self) -> dict:
+        info = super().describe()
+        info["colour_alignment"] = self.colour_alignment.describe()
+        return info
+
     def _load(self, i: int) -> Frame:
+        rgb, depth = self._read(i)
+        return Frame(
+            rgb=self.colour_alignment.warp(rgb), depth=depth, K=self._native_K.copy(), T_world_camera=self._poses[i], labels=None, index=i,
+            timestamp=self._numbers[i] / 30.0,
+        )
+
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame i's colour [H, W, 3] at the depth size and depth [H, W] metres, as stored."""
         w, h = self.native_size
         depth_path = self._depth[i]
         depth = read_depth_png(depth_path, SEVEN_SCENES_DEPTH_SCALE, invalid=SEVEN_SCENES_INVALID_DEPTH)
@@ -128,9 +158,7 @@ class SevenScenesSequence(Sequence):
         rgb = read_rgb(self._color[i])
         if rgb.shape[:2] != (h, w):
             rgb = self._colour_to_depth_size(rgb, i)
-        return Frame(
-            rgb=rgb, depth=depth, K=self._native_K.copy(), T_world_camera=self._poses[i], labels=None, index=i, timestamp=self._numbers[i] / 30.0
-        )
+        return rgb, depth
 
     def _colour_to_depth_size(self, rgb: np.ndarray, i: int) -> np.ndarray:
         """Colour [H', W', 3] resized to the depth size when the aspect ratios agree, else an error."""
