@@ -73,6 +73,8 @@ class ColourAlignment:
         return np.clip(out, 0.0, 1.0).astype(np.float32)
 
     def describe(self) -> str:
+        if self.is_identity and self.identity_score == 0.0:
+            return "none (too few depth edges to estimate it)"
         if self.is_identity:
             return f"none (edge score {self.identity_score:.3f}; the best warp did not raise it by {100 * MIN_GAIN:.0f} %)"
         return (f"colour warped onto depth: scale {self.scale:.3f}, shift {self.shift[0]:+.1f} {self.shift[1]:+.1f} px "

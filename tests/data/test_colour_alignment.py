@@ -53,9 +53,10 @@ def test_a_known_misregistration_is_recovered_and_undone():
 def test_registered_and_edgeless_frames_keep_their_colour():
     scenes = [_scene(s) for s in range(4, 8)]
     same = estimate_colour_alignment(scenes)
-    assert same.is_identity and same.warp(scenes[0][0]) is scenes[0][0] and "none" in same.describe()
+    assert same.is_identity and same.warp(scenes[0][0]) is scenes[0][0] and "did not raise" in same.describe()
     flat = [(rgb, np.full((H, W), 2.0, np.float32)) for rgb, _ in scenes]
-    assert estimate_colour_alignment(flat).is_identity
+    edgeless = estimate_colour_alignment(flat)
+    assert edgeless.is_identity and "too few depth edges" in edgeless.describe()
 
 
 def test_the_7scenes_reader_warps_colour_onto_depth(tmp_path):

@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 
 from gs4.camera import is_rigid
-from gs4.data.frame import rgb_to_uint8
+from gs4.data.frame import resize_depth, rgb_to_uint8, scale_intrinsics
 from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.poses import orthonormalise, pose_change
 
@@ -210,8 +210,6 @@ def shrink(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, times: int) -> tup
     frame (:func:`gs4.data.frame.resize_frame`: colour area-averaged, depth nearest, K in the
     pixel-centre convention), so that a frame registered after halving is registered as the
     same frame read at the smaller size would be."""
-    from gs4.data.frame import resize_depth, scale_intrinsics
-
     h, w = depth.shape
     sw, sh = w, h
     for _ in range(times):
