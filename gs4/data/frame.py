@@ -105,14 +105,22 @@ def resize_frame(frame: Frame, width: int, height: int) -> Frame:
         raise DataError(f"resize: width and height must be positive, got {width}x{height}")
     if (width, height) == (frame.width, frame.height):
         return frame
-    shrink = width < frame.width and height < frame.height
-    rgb = cv2.resize(frame.rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    depth = resize_depth(frame.depth, width, height)
+    rgb, depth, K = resize_images(frame.rgb, frame.depth, frame.K, width, height)
     labels = None
     if frame.labels is not None:
         labels = cv2.resize(frame.labels.astype(np.int32), (width, height), interpolation=cv2.INTER_NEAREST).astype(np.int64)
-    K = scale_intrinsics(frame.K, (frame.width, frame.height), (width, height))
-    return replace(frame, rgb=np.clip(rgb, 0.0, 1.0).astype(np.float32), depth=depth, labels=labels, K=K)
+    return replace(frame, rgb=rgb, depth=depth, labels=labels, K=K)
+
+
+def resize_images(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Colour [H, W, 3] float in [0, 1], depth [H, W] float32 and K [3, 3] resized to width x
+    height as :func:`resize_frame` resizes a frame: colour area-averaged when shrinking
+    (linear when enlarging) and returned float32 in [0, 1], depth nearest, K scaled."""
+    h, w = depth.shape
+    shrink = width < w and height < h
+    small = cv2.resize(np.ascontiguousarray(rgb, dtype=np.float32), (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    K = scale_intrinsics(np.asarray(K, dtype=np.float64), (w, h), (width, height))
+    return np.clip(small, 0.0, 1.0).astype(np.float32), resize_depth(np.asarray(depth, dtype=np.float32), width, height), K
 
 
 @dataclass(frozen=True)

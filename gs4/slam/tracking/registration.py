@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 
 from gs4.camera import is_rigid
-from gs4.data.frame import resize_depth, rgb_to_uint8, scale_intrinsics
+from gs4.data.frame import resize_images, rgb_to_uint8
 from gs4.slam.tracking.config import TrackerConfig
 from gs4.slam.tracking.poses import orthonormalise, pose_change
 
@@ -207,19 +207,15 @@ def halvings(width: int, max_width: int) -> int:
 def shrink(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Colour [H, W, 3] float, depth [H, W] float32 metres (0 = missing) and K [3, 3] of a
     frame halved ``times`` times (odd sizes rounded up), resized as the datasets resize a
-    frame (:func:`gs4.data.frame.resize_frame`: colour area-averaged, depth nearest, K in the
-    pixel-centre convention), so that a frame registered after halving is registered as the
-    same frame read at the smaller size would be."""
+    frame (:func:`gs4.data.frame.resize_images`), so that a frame registered after halving is
+    registered as the same frame read at the smaller size would be."""
     h, w = depth.shape
     sw, sh = w, h
     for _ in range(times):
         sw, sh = (sw + 1) // 2, (sh + 1) // 2
     if (sw, sh) == (w, h):
         return rgb, depth, K
-    import cv2
-
-    small = cv2.resize(np.ascontiguousarray(rgb, dtype=np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
-    return small, resize_depth(np.asarray(depth, dtype=np.float32), sw, sh), scale_intrinsics(np.asarray(K, dtype=np.float64), (w, h), (sw, sh))
+    return resize_images(rgb, depth, K, sw, sh)
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
