@@ -68,8 +68,10 @@ class TrackerConfig:
     #: A frame becomes a keyframe when it moved this far from the keyframe ...
     keyframe_translation_m: float = 0.1
     keyframe_rotation_deg: float = 10.0
-    #: ... or this many frames passed ...
-    keyframe_max_gap: int = 10
+    #: ... or this many frames passed (a fifth of a second at 30 fps: every keyframe is also
+    #: a view the mapper predicts from and the optimisation renders, and what enters the
+    #: view between keyframes stays unmapped until the next one) ...
+    keyframe_max_gap: int = 6
     #: ... or its inlier fraction against the keyframe fell below this fraction of the
     #: first frame's inlier fraction against it (relative, because the absolute value
     #: mostly measures the sensor's depth noise).
