@@ -1,18 +1,21 @@
 """Gaussian Prediction Model vs the non-learned back-projection predictor: rendering quality, mIoU, Gaussian count, time.
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/predictor.py [--checkpoint checkpoints/predictor.pt ...]
-        [--scenes 4] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--spec-extra noise=1]
+        [--scenes 50] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--spec-extra noise=1]
         [--json out.json] [--per-class] [--time-only [--reps 20]]
 
 Data: held-out synthetic scenes (seeds 1_000_000 + i, never trained on; generated at the
-largest size and resized; ``--spec-extra`` adds spec keys such as ``real_sensor=1``), zero-shot ICL living room (``icl_livingroom1_micro``, reference
+largest size and resized, three frame pairs each; ``--spec-extra`` adds spec keys such as
+``real_sensor=1``), zero-shot ICL living room (``icl_livingroom1_micro``, reference
 poses; input and +offset frames), and the TUM / NYU / SUN single frames (input view only).
 For every size and stage 2, 3, 4 it prints, for the learned model and the back-projection
 predictor ("backproj": one isotropic Gaussian per token at its back-projected pixel), PSNR
 and depth L1 (cm) at the input view and at the view ``offset`` frames later (co-visible
 pixels only), 2D mIoU of the rendered semantics at the input view (synthetic; "mIoU" over
 the classes in the ground truth or the prediction, "mIoUgt" over the ground-truth classes
-only, and pixel accuracy "pxacc"), Gaussians
+only, and pixel accuracy "pxacc"; every class's pixels are pooled over all frames, and over
+few scenes a class that one scene shows and the model misses there scores 0, so the mean is
+low and moves by several points from one set of scenes to the next: use dozens), Gaussians
 per frame, and the time of one ``predict`` call on 2 threads. For a model with several
 Gaussians per token (``subdivide`` g > 1) a second back-projection predictor, "backproj/g"
 (one Gaussian per cell of stride S / g: as many Gaussians as the model), is evaluated too.
@@ -107,7 +110,7 @@ def print_per_class(conf: torch.Tensor, names: list[str]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", nargs="+", default=[None], help="predictor checkpoints (default the shipped one)")
-    ap.add_argument("--scenes", type=int, default=4)
+    ap.add_argument("--scenes", type=int, default=50, help="held-out synthetic scenes (rendered into --cache on first use)")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--offset", type=int, default=15)
     ap.add_argument("--sizes", nargs="+", default=["320x240", "640x480"])
@@ -127,13 +130,15 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=20, help="timed calls per checkpoint with --time-only")
     add_report_argument(ap)
     args = ap.parse_args()
+    if args.frames <= args.offset:
+        ap.error(f"--frames {args.frames}: a scene needs more frames than --offset {args.offset} (each input frame is paired with the frame --offset later)")
     if len(args.checkpoint) > 1 and len({Path(c).stem for c in args.checkpoint}) < len(args.checkpoint):
         ap.error(f"--checkpoint: the files need different names (their rows are named by them): {args.checkpoint}")
     stems = [Path(c).stem for c in args.checkpoint if c]
     rep = Capture(args.report, section_name("predictor", "time" if args.time_only else "", *args.sizes, f"{args.scenes}scenes", *stems,
                                             args.spec_extra if args.spec_extra != "noise=1" else "",
                                             args.missing_depth or "", f"{args.threads}threads" if args.threads != 2 else ""),
-                  title="Gaussian Prediction Model")
+                  title=", ".join(["Gaussian Prediction Model", *args.sizes] + ([args.spec_extra] if args.spec_extra != "noise=1" else [])))
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     torch.set_num_threads(args.threads)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
