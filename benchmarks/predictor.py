@@ -135,10 +135,12 @@ def main() -> int:
     if len(args.checkpoint) > 1 and len({Path(c).stem for c in args.checkpoint}) < len(args.checkpoint):
         ap.error(f"--checkpoint: the files need different names (their rows are named by them): {args.checkpoint}")
     stems = [Path(c).stem for c in args.checkpoint if c]
-    rep = Capture(args.report, section_name("predictor", "time" if args.time_only else "", *args.sizes, f"{args.scenes}scenes", *stems,
-                                            args.spec_extra if args.spec_extra != "noise=1" else "",
-                                            args.missing_depth or "", f"{args.threads}threads" if args.threads != 2 else ""),
-                  title=", ".join(["Gaussian Prediction Model", *args.sizes] + ([args.spec_extra] if args.spec_extra != "noise=1" else [])))
+    extra = args.spec_extra if args.spec_extra != "noise=1" else ""
+    # --time-only times one frame of the first scene: only that scene is read.
+    scenes = 1 if args.time_only else args.scenes
+    rep = Capture(args.report, section_name("predictor", "time" if args.time_only else "", *args.sizes, "" if args.time_only else f"{scenes}scenes",
+                                            *stems, extra, args.missing_depth or "", f"{args.threads}threads" if args.threads != 2 else ""),
+                  title=", ".join(["Gaussian Prediction Model", *args.sizes] + ([extra] if extra else [])))
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     torch.set_num_threads(args.threads)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
@@ -154,7 +156,7 @@ def main() -> int:
     contenders = learned + [("backproj", base)]
     if g > 1:
         contenders.append((f"backproj/{g}", BackprojectionPredictor(model.num_classes, model.feature_dim, radius_factor=args.backproj_radius, subdivide=g)))
-    held_out = held_out_pairs(args.scenes, args.frames, big[0], big[1], args.offset, sizes, args.cache, args.spec_extra)
+    held_out = held_out_pairs(scenes, args.frames, big[0], big[1], args.offset, sizes, args.cache, args.spec_extra)
     if args.time_only:
         print(f"uptime load: {os.getloadavg()}; backbones run in {model.runtime}; {args.threads} threads; median of {args.reps} interleaved calls")
         print("| size | stage | " + " | ".join(f"{tag} ms" for tag, _ in learned) + " |")

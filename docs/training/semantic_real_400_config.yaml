@@ -100,7 +100,7 @@ warmup_steps: 50
 device: cpu
 threads: 1
 seed: 0
-out_dir: runs/train_semantic_real_400
+out_dir: runs/train_semantic_real_more
 log_every: 10
 val_every: 500
 ckpt_every_s: 180.0
