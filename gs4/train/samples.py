@@ -1,8 +1,8 @@
 """Training samples of the predictor: an input frame and nearby supervision views drawn from cached scenes.
 
 A sample is an input frame i of a scene and ``views - 1`` supervision frames j = i +/- k
-(``min_offset <= k <= max_offset``), resized to the curriculum phase's resolution, mirrored
-and colour-jittered together, with each supervision view masked to the pixels the input
+(``min_offset <= k <= max_offset``), resized to the curriculum phase's resolution, mirrored,
+rolled and colour-jittered together, with each supervision view masked to the pixels the input
 view also sees (:func:`gs4.train.losses.covisibility_mask`).
 """
 
@@ -10,8 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
+
+from gs4.data.classes import UNLABELLED
 
 from gs4.train.losses import ViewTargets, covisibility_mask
 from gs4.train.predictor_config import PredictorDataConfig
@@ -24,13 +27,40 @@ def scene_class_counts(scenes: list[Scene], num_classes: int) -> torch.Tensor:
     return torch.from_numpy(sum((sc.class_counts(num_classes) for sc in scenes), np.zeros(num_classes, np.int64)))
 
 
+def roll_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
+               angle_deg: float) -> tuple[np.ndarray, ...]:
+    """Every view as its camera would have seen it rolled by ``angle_deg`` about its optical
+    axis (the image turns counter-clockwise on screen for a positive angle).
+
+    rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. A roll keeps each
+    point's depth, so the pixel map K R K^-1 is affine and exact for any fx, fy: colour is
+    resampled bilinearly, depth and labels nearest. What no pixel of the original saw (the
+    corners) gets depth 0 (missing) and no label; the poses become T R^T (same centres).
+    """
+    a = np.deg2rad(angle_deg)
+    c, s = np.cos(a), np.sin(a)
+    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # rolled camera coordinates from the original's
+    A = (K @ R @ np.linalg.inv(K))[:2]  # [2, 3] original pixel -> rolled pixel
+    H, W = depth.shape[1:]
+    warp = lambda im, interp, fill: cv2.warpAffine(im, A, (W, H), flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+    rgb = np.stack([warp(np.ascontiguousarray(x), cv2.INTER_LINEAR, (0.0, 0.0, 0.0)) for x in rgb])
+    depth = np.stack([warp(np.ascontiguousarray(x), cv2.INTER_NEAREST, 0.0) for x in depth])
+    lab = labels.astype(np.int32) if labels.dtype != np.uint8 else labels  # cv2 warps no int64
+    lab = np.stack([warp(np.ascontiguousarray(x), cv2.INTER_NEAREST, UNLABELLED) for x in lab]).astype(labels.dtype)
+    T = T.copy()
+    T[:, :3, :3] = T[:, :3, :3] @ R.T
+    return rgb, depth, lab, K, T
+
+
 def augment_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
-                  rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """Mirror and colour-jitter the views of one sample consistently.
+                  rng: np.random.Generator, roll_deg: float = 0.0) -> tuple[np.ndarray, ...]:
+    """Mirror, roll and colour-jitter the views of one sample consistently.
 
     rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. Mirroring flips
     every image left-right, sets cx' = W - 1 - cx and conjugates the poses with
     S = diag(-1, 1, 1, 1) (the mirrored scene seen by mirrored cameras: still rigid poses).
+    With ``roll_deg`` > 0 every view is then rolled by one angle drawn uniformly from
+    [-roll_deg, roll_deg] (:func:`roll_views`).
     """
     if rng.random() < 0.5:
         W = rgb.shape[2]
@@ -39,6 +69,8 @@ def augment_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.
         K[0, 2] = W - 1 - K[0, 2]
         S = np.diag([-1.0, 1.0, 1.0, 1.0])
         T = S @ T @ S
+    if roll_deg > 0:
+        rgb, depth, labels, K, T = roll_views(rgb, depth, labels, K, T, rng.uniform(-roll_deg, roll_deg))
     gain = rng.uniform(0.75, 1.25) * rng.uniform(0.9, 1.1, size=3)
     contrast = rng.uniform(0.8, 1.2)
     mean = rgb.mean(axis=(0, 1, 2), keepdims=True)
@@ -84,7 +116,7 @@ def draw_batch(scenes: list[Scene], cfg: PredictorDataConfig, batch_size: int, w
         rgb, depth, labels, K = scene.views(idx, width, height)
         T = scene.T_world_camera[idx]
         if cfg.augment:
-            rgb, depth, labels, K, T = augment_views(rgb, depth, labels, K, T, rng)
+            rgb, depth, labels, K, T = augment_views(rgb, depth, labels, K, T, rng, cfg.roll_deg)
         rgb_t, depth_t, lab_t = torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(labels)
         K_t = torch.from_numpy(K).float()
         T_t = torch.from_numpy(T).float()
