@@ -1,4 +1,4 @@
-# The fourth and last of the runs behind checkpoints/predictor.pt: train_semantic_real.yaml's
+# The fourth of the runs behind checkpoints/predictor.pt: train_semantic_real.yaml's
 # branch trained on, at a lower learning rate, on twice its scenes (seeds 1-400 with the
 # real-sensor effects):
 #   gs4 train predictor --config static_configs/train_semantic_real_400.yaml \
