@@ -2,7 +2,7 @@
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/predictor.py [--checkpoint checkpoints/predictor.pt ...]
         [--scenes 50] [--frames 30] [--offset 15] [--sizes 320x240 640x480] [--spec-extra noise=1]
-        [--json out.json] [--per-class] [--time-only [--reps 20]] [--roll 0 15 30]
+        [--json out.json] [--per-class] [--time-only [--reps 20]] [--roll 0 15 30] [--zoom 1 1.3]
 
 Data: held-out synthetic scenes (seeds 1_000_000 + i, never trained on; generated at the
 largest size and resized, three frame pairs each; ``--spec-extra`` adds spec keys such as
@@ -26,10 +26,12 @@ counts and IoU (a class predicted but absent shows 0 ground-truth pixels and IoU
 ``--time-only`` measures only the ``predict`` time of each checkpoint on the first held-out
 frame (every size and stage; the checkpoints' calls interleaved, so a load change on a
 shared box hits them alike; median of ``--reps``): for a speed A/B under a lock.
-``--roll`` evaluates only the held-out synthetic scenes, once per angle (degrees) with every
-frame as its camera would have seen it rolled about its optical axis
-(:func:`gs4.train.samples.roll_views`; the corners nothing saw are missing depth and labels):
-the synthetic camera paths roll by a few degrees, hand-held cameras by tens.
+``--roll`` and ``--zoom`` evaluate only the held-out synthetic scenes, once per angle
+(degrees) with every frame as its camera would have seen it rolled about its optical axis, and
+once per factor with its focal lengths scaled (> 1: cropped about the principal point and
+enlarged, things larger as in a close-up) (:func:`gs4.train.samples.turn_views`; what the
+original did not see is missing depth and labels): the synthetic camera paths roll by a few
+degrees, hand-held cameras by tens.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ from gs4.models import BackprojectionPredictor, load_predictor
 from gs4.models.inference import MISSING_DEPTH
 from gs4.train.evaluation import evaluate_frames, scene_frame_pairs
 from gs4.train.predictor_config import PredictorDataConfig
-from gs4.train.samples import roll_views
+from gs4.train.samples import turn_views
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -81,14 +83,15 @@ def single_pairs(sizes: list[tuple[int, int]]) -> dict:
     return {(w, h): [(resize_frame(f, w, h), None) for f in frames.values()] for w, h in sizes}
 
 
-def rolled(frame: Frame, angle_deg: float) -> Frame:
-    """The frame its camera would have shown rolled by ``angle_deg`` about its optical axis."""
-    if angle_deg == 0:
+def turned(frame: Frame, roll_deg: float = 0.0, zoom: float = 1.0) -> Frame:
+    """The frame its camera would have shown rolled by ``roll_deg`` about its optical axis,
+    with its focal lengths scaled by ``zoom``."""
+    if roll_deg == 0 and zoom == 1:
         return frame
     labels = frame.labels[None] if frame.labels is not None else np.zeros((1, *frame.depth.shape), np.uint8)
     T = frame.T_world_camera if frame.T_world_camera is not None else np.eye(4)
-    rgb, depth, lab, K, T2 = roll_views(frame.rgb[None], frame.depth[None], labels, frame.K, T[None], angle_deg)
-    return dataclasses.replace(frame, rgb=rgb[0], depth=depth[0], labels=lab[0] if frame.labels is not None else None,
+    rgb, depth, lab, K, T2 = turn_views(frame.rgb[None], frame.depth[None], labels, frame.K, T[None], roll_deg, zoom)
+    return dataclasses.replace(frame, rgb=rgb[0], depth=depth[0], K=K, labels=lab[0] if frame.labels is not None else None,
                                T_world_camera=T2[0] if frame.T_world_camera is not None else None)
 
 
@@ -146,25 +149,32 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=20, help="timed calls per checkpoint with --time-only")
     ap.add_argument("--roll", nargs="+", type=float, default=None,
                     help="only the held-out synthetic scenes, with every frame rolled by each of these angles (degrees; see the docstring)")
+    ap.add_argument("--zoom", nargs="+", type=float, default=None,
+                    help="only the held-out synthetic scenes, with every frame's focal lengths scaled by each of these factors")
     add_report_argument(ap)
     args = ap.parse_args()
     if args.frames <= args.offset:
         ap.error(f"--frames {args.frames}: a scene needs more frames than --offset {args.offset} (each input frame is paired with the frame --offset later)")
     if len(args.checkpoint) > 1 and len({Path(c).stem for c in args.checkpoint}) < len(args.checkpoint):
         ap.error(f"--checkpoint: the files need different names (their rows are named by them): {args.checkpoint}")
-    if args.roll is not None and args.time_only:
-        ap.error("--roll and --time-only: --time-only measures time only, on one unrolled frame")
+    turning = args.roll is not None or args.zoom is not None
+    if turning and args.time_only:
+        ap.error("--roll / --zoom and --time-only: --time-only measures time only, on one frame as recorded")
     if args.roll is not None and any(not -180.0 <= a <= 180.0 for a in args.roll):
         ap.error(f"--roll {args.roll}: expected angles in degrees within [-180, 180]")
+    if args.zoom is not None and any(not 0.25 <= z <= 4.0 for z in args.zoom):
+        ap.error(f"--zoom {args.zoom}: expected focal-length factors within [0.25, 4]")
     stems = [Path(c).stem for c in args.checkpoint if c]
     extra = args.spec_extra if args.spec_extra != "noise=1" else ""
     # --time-only times one frame of the first scene: only that scene is read.
     scenes = 1 if args.time_only else args.scenes
     rep = Capture(args.report, section_name("predictor", "time" if args.time_only else "", *args.sizes, "" if args.time_only else f"{scenes}scenes",
-                                            *stems, extra, "roll" if args.roll is not None else "", args.missing_depth or "",
+                                            *stems, extra, "roll" if args.roll is not None else "", "zoom" if args.zoom is not None else "",
+                                            args.missing_depth or "",
                                             f"{args.threads}threads" if args.threads != 2 else ""),
                   title=", ".join(["Gaussian Prediction Model", *args.sizes] + ([extra] if extra else [])
-                                  + ([f"rolled by {' / '.join(f'{a:g}' for a in args.roll)} degrees"] if args.roll is not None else [])))
+                                  + ([f"rolled by {' / '.join(f'{a:g}' for a in args.roll)} degrees"] if args.roll is not None else [])
+                                  + ([f"zoomed by {' / '.join(f'{z:g}' for z in args.zoom)}"] if args.zoom is not None else [])))
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     torch.set_num_threads(args.threads)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
@@ -191,10 +201,11 @@ def main() -> int:
                 print(f"| {size[0]}x{size[1]} | {stage} | " + " | ".join(f"{ms[tag]:.1f}" for tag, _ in learned) + " |", flush=True)
         rep.write()
         return 0
-    if args.roll is not None:
-        sets = {f"synthetic held-out, roll {a:g}": {size: [(rolled(f, a), rolled(nv, a) if nv is not None else None) for f, nv in pairs]
-                                                    for size, pairs in held_out.items()}
-                for a in args.roll}
+    if turning:
+        turns = [(f"roll {a:g}", a, 1.0) for a in args.roll or []] + [(f"zoom {z:g}", 0.0, z) for z in args.zoom or []]
+        sets = {f"synthetic held-out, {tag}": {size: [(turned(f, a, z), turned(nv, a, z) if nv is not None else None) for f, nv in pairs]
+                                               for size, pairs in held_out.items()}
+                for tag, a, z in turns}
     else:
         sets = {
             "synthetic held-out": held_out,

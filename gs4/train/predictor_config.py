@@ -42,10 +42,14 @@ class PredictorDataConfig:
     #: (the same for every view of a sample).
     augment: bool = True
     #: With ``augment``: roll every sample's cameras about their optical axes by an angle
-    #: drawn uniformly from [-roll_deg, roll_deg] (:func:`gs4.train.samples.roll_views`).
+    #: drawn uniformly from [-roll_deg, roll_deg] (:func:`gs4.train.samples.turn_views`).
     #: The synthetic camera paths roll by a few degrees only; a hand-held camera rolls by
     #: tens. 0: no roll.
     roll_deg: float = 0.0
+    #: With ``augment``: scale every sample's focal lengths by a factor drawn uniformly from
+    #: [1, zoom_max] (the image cropped about the principal point and enlarged): things look
+    #: larger than the synthetic cameras show them, as in a close-up. 1: no zoom.
+    zoom_max: float = 1.0
     #: Supervision views per sample (the input view + views - 1 nearby views).
     views: int = 3
     min_offset: int = 3
@@ -139,6 +143,8 @@ class TrainPredictorConfig:
             raise ConfigError(f"backbone_lr_scale = {self.backbone_lr_scale}: expected a factor >= 0 (0 freezes the pretrained blocks)")
         if not 0.0 <= self.data.roll_deg <= 90.0:
             raise ConfigError(f"data.roll_deg = {self.data.roll_deg}: expected a largest roll angle in degrees in [0, 90] (0 = no roll)")
+        if not 1.0 <= self.data.zoom_max <= 3.0:
+            raise ConfigError(f"data.zoom_max = {self.data.zoom_max}: expected a largest focal-length factor in [1, 3] (1 = no zoom)")
         if not 0.0 <= self.loss.class_balance <= 1.0:
             raise ConfigError(f"loss.class_balance = {self.loss.class_balance}: expected a power in [0, 1] (0 = unweighted)")
         self.inference.check_fits(self.model.num_classes, self.model.stages)

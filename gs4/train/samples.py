@@ -27,20 +27,25 @@ def scene_class_counts(scenes: list[Scene], num_classes: int) -> torch.Tensor:
     return torch.from_numpy(sum((sc.class_counts(num_classes) for sc in scenes), np.zeros(num_classes, np.int64)))
 
 
-def roll_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
-               angle_deg: float) -> tuple[np.ndarray, ...]:
-    """Every view as its camera would have seen it rolled by ``angle_deg`` about its optical
-    axis (the image turns counter-clockwise on screen for a positive angle).
+def turn_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
+               roll_deg: float = 0.0, zoom: float = 1.0) -> tuple[np.ndarray, ...]:
+    """Every view as its camera would have seen it rolled by ``roll_deg`` about its optical
+    axis (the image turns counter-clockwise on screen for a positive angle) and with its focal
+    lengths scaled by ``zoom`` (> 1: a narrower view, things larger in the image).
 
-    rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. A roll keeps each
-    point's depth, so the pixel map K R K^-1 is affine and exact for any fx, fy: colour is
-    resampled bilinearly, depth and labels nearest. What no pixel of the original saw (the
-    corners) gets depth 0 (missing) and no label; the poses become T R^T (same centres).
+    rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. Neither changes a
+    point's depth, so the pixel map K' R K^-1 (K' = K with fx, fy scaled) is affine and exact
+    for any fx, fy: colour is resampled bilinearly, depth and labels nearest. What no pixel of
+    the original saw (the corners of a roll, the border of a zoom below 1) gets depth 0
+    (missing) and no label; the poses become T R^T (same centres), the intrinsics K'.
     """
-    a = np.deg2rad(angle_deg)
+    a = np.deg2rad(roll_deg)
     c, s = np.cos(a), np.sin(a)
     R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # rolled camera coordinates from the original's
-    A = (K @ R @ np.linalg.inv(K))[:2]  # [2, 3] original pixel -> rolled pixel
+    K2 = K.copy()
+    K2[0, 0] *= zoom
+    K2[1, 1] *= zoom
+    A = (K2 @ R @ np.linalg.inv(K))[:2]  # [2, 3] original pixel -> new pixel
     H, W = depth.shape[1:]
     warp = lambda im, interp, fill: cv2.warpAffine(im, A, (W, H), flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
     rgb = np.stack([warp(np.ascontiguousarray(x), cv2.INTER_LINEAR, (0.0, 0.0, 0.0)) for x in rgb])
@@ -49,18 +54,19 @@ def roll_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.nda
     lab = np.stack([warp(np.ascontiguousarray(x), cv2.INTER_NEAREST, UNLABELLED) for x in lab]).astype(labels.dtype)
     T = T.copy()
     T[:, :3, :3] = T[:, :3, :3] @ R.T
-    return rgb, depth, lab, K, T
+    return rgb, depth, lab, K2, T
 
 
 def augment_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, T: np.ndarray,
-                  rng: np.random.Generator, roll_deg: float = 0.0) -> tuple[np.ndarray, ...]:
-    """Mirror, roll and colour-jitter the views of one sample consistently.
+                  rng: np.random.Generator, roll_deg: float = 0.0, zoom_max: float = 1.0) -> tuple[np.ndarray, ...]:
+    """Mirror, roll, zoom and colour-jitter the views of one sample consistently.
 
     rgb [V,H,W,3]; depth, labels [V,H,W]; K [3,3]; T [V,4,4] T_world_camera. Mirroring flips
     every image left-right, sets cx' = W - 1 - cx and conjugates the poses with
     S = diag(-1, 1, 1, 1) (the mirrored scene seen by mirrored cameras: still rigid poses).
     With ``roll_deg`` > 0 every view is then rolled by one angle drawn uniformly from
-    [-roll_deg, roll_deg] (:func:`roll_views`).
+    [-roll_deg, roll_deg], and with ``zoom_max`` > 1 zoomed by one factor drawn uniformly from
+    [1, zoom_max] (:func:`turn_views`).
     """
     if rng.random() < 0.5:
         W = rgb.shape[2]
@@ -69,8 +75,10 @@ def augment_views(rgb: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.
         K[0, 2] = W - 1 - K[0, 2]
         S = np.diag([-1.0, 1.0, 1.0, 1.0])
         T = S @ T @ S
-    if roll_deg > 0:
-        rgb, depth, labels, K, T = roll_views(rgb, depth, labels, K, T, rng.uniform(-roll_deg, roll_deg))
+    roll = rng.uniform(-roll_deg, roll_deg) if roll_deg > 0 else 0.0
+    zoom = rng.uniform(1.0, zoom_max) if zoom_max > 1 else 1.0
+    if roll or zoom != 1.0:
+        rgb, depth, labels, K, T = turn_views(rgb, depth, labels, K, T, roll, zoom)
     gain = rng.uniform(0.75, 1.25) * rng.uniform(0.9, 1.1, size=3)
     contrast = rng.uniform(0.8, 1.2)
     mean = rgb.mean(axis=(0, 1, 2), keepdims=True)
@@ -116,7 +124,7 @@ def draw_batch(scenes: list[Scene], cfg: PredictorDataConfig, batch_size: int, w
         rgb, depth, labels, K = scene.views(idx, width, height)
         T = scene.T_world_camera[idx]
         if cfg.augment:
-            rgb, depth, labels, K, T = augment_views(rgb, depth, labels, K, T, rng, cfg.roll_deg)
+            rgb, depth, labels, K, T = augment_views(rgb, depth, labels, K, T, rng, cfg.roll_deg, cfg.zoom_max)
         rgb_t, depth_t, lab_t = torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(labels)
         K_t = torch.from_numpy(K).float()
         T_t = torch.from_numpy(T).float()

@@ -203,10 +203,11 @@ def test_mirror_augmentation_keeps_multiview_geometry():
             assert np.allclose(T2[v, :3, :3] @ T2[v, :3, :3].T, np.eye(3)) and np.linalg.det(T2[v, :3, :3]) > 0
 
 
-def test_roll_augmentation_moves_pixels_with_the_camera():
-    """A rolled view shows each point where the rolled camera projects it, at the point's own
-    depth and label; the corners it did not see are missing; the pose stays rigid."""
-    from gs4.train.samples import augment_views, roll_views
+def test_roll_and_zoom_augmentation_move_pixels_with_the_camera():
+    """A rolled / zoomed view shows each point where the rolled camera of scaled focal length
+    projects it, at the point's own depth and label; what it did not see is missing; the pose
+    stays rigid with the same centre."""
+    from gs4.train.samples import augment_views, turn_views
 
     H, W = 60, 80
     K = np.array([[50.0, 0, 38.3], [0, 50.0, 30.5], [0, 0, 1]])
@@ -214,7 +215,7 @@ def test_roll_augmentation_moves_pixels_with_the_camera():
     T[0, :3, 3] = [0.5, -0.2, 1.0]
     c, s = np.cos(0.4), np.sin(0.4)
     T[0, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
-    u, v = 60, 20  # a marked pixel, 21.7 px right of and 10.5 px above the principal point
+    u, v = 55, 22  # a marked pixel, 16.7 px right of and 8.5 px above the principal point
     rgb = np.zeros((1, H, W, 3), np.float32)
     rgb[0, v, u] = 1.0
     depth = np.full((1, H, W), 2.0, np.float32)
@@ -222,23 +223,30 @@ def test_roll_augmentation_moves_pixels_with_the_camera():
     labels = np.zeros((1, H, W), np.int64)
     labels[0, v, u] = 7
     X = T[0] @ np.array([(u - K[0, 2]) / K[0, 0] * 3.0, (v - K[1, 2]) / K[1, 1] * 3.0, 3.0, 1.0])  # the marked point
-    for angle in (30.0, -20.0):
-        rgb2, depth2, lab2, K2, T2 = roll_views(rgb, depth, labels, K, T, angle)
+    for angle, zoom in ((30.0, 1.0), (-20.0, 1.0), (0.0, 1.4), (25.0, 1.3), (0.0, 0.8)):
+        rgb2, depth2, lab2, K2, T2 = turn_views(rgb, depth, labels, K, T, angle, zoom)
+        np.testing.assert_allclose(K2, [[50.0 * zoom, 0, 38.3], [0, 50.0 * zoom, 30.5], [0, 0, 1]])
         p = np.linalg.inv(T2[0]) @ X
         u2, v2 = K2[0, 0] * p[0] / p[2] + K2[0, 2], K2[1, 1] * p[1] / p[2] + K2[1, 2]
         a = np.deg2rad(angle)  # counter-clockwise on screen (y down) for a positive angle
         du, dv = u - K[0, 2], v - K[1, 2]
-        np.testing.assert_allclose([u2, v2], [K[0, 2] + du * np.cos(a) + dv * np.sin(a), K[1, 2] - du * np.sin(a) + dv * np.cos(a)], atol=1e-9)
+        expected = [K[0, 2] + zoom * (du * np.cos(a) + dv * np.sin(a)), K[1, 2] + zoom * (-du * np.sin(a) + dv * np.cos(a))]
+        np.testing.assert_allclose([u2, v2], expected, atol=1e-9)
         np.testing.assert_allclose(p[2], 3.0, atol=1e-9)
         iu, iv = round(u2), round(v2)
         assert rgb2[0, iv, iu].max() > 0.1 and depth2[0, iv, iu] == 3.0 and lab2[0, iv, iu] == 7
-        assert depth2[0, 0, 0] == 0.0 and lab2[0, 0, 0] == 255 and rgb2[0, 0, 0].max() == 0.0  # a corner nothing saw
+        if zoom <= 1.0:  # a corner nothing saw
+            assert depth2[0, 0, 0] == 0.0 and lab2[0, 0, 0] == 255 and rgb2[0, 0, 0].max() == 0.0
+        elif angle == 0.0:  # a zoom in alone sees only what the original saw
+            assert (depth2 > 0).all() and (lab2 != 255).all()
         assert lab2.dtype == labels.dtype and set(np.unique(lab2)) <= {0, 7, 255}
         assert np.allclose(T2[0, :3, :3] @ T2[0, :3, :3].T, np.eye(3)) and np.allclose(T2[0, :3, 3], T[0, :3, 3])
-    # through augment_views: a drawn angle, and none at roll_deg 0 (the random stream unchanged)
+    # through augment_views: a drawn angle and factor, and none by default (the random stream unchanged)
     _, d_roll, _, _, _ = augment_views(rgb, depth, labels, K, T, np.random.default_rng(1), roll_deg=45.0)
-    _, d_none, _, _, _ = augment_views(rgb, depth, labels, K, T, np.random.default_rng(1))
+    _, _, _, K_zoom, _ = augment_views(rgb, depth, labels, K, T, np.random.default_rng(1), zoom_max=1.5)
+    _, d_none, _, K_none, _ = augment_views(rgb, depth, labels, K, T, np.random.default_rng(1))
     assert (d_roll == 0).any() and not (d_none == 0).any()
+    assert 50.0 < K_zoom[0, 0] <= 75.0 and K_none[0, 0] == 50.0
 
 
 def test_evaluate_frames_semantic_scores():
