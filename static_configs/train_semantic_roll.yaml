@@ -1,4 +1,4 @@
-# The fifth and last of the runs behind checkpoints/predictor.pt: train_semantic_real_400.yaml's
+# The fifth of the runs behind checkpoints/predictor.pt: train_semantic_real_400.yaml's
 # recipe continued from its branch with every training view rolled about its optical axis by up
 # to 30 degrees (the synthetic camera paths roll by a few degrees; hand-held cameras by tens):
 #   gs4 train predictor --config static_configs/train_semantic_roll.yaml \
