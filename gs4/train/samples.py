@@ -2,8 +2,8 @@
 
 A sample is an input frame i of a scene and ``views - 1`` supervision frames j = i +/- k
 (``min_offset <= k <= max_offset``), resized to the curriculum phase's resolution, mirrored,
-rolled and colour-jittered together, with each supervision view masked to the pixels the input
-view also sees (:func:`gs4.train.losses.covisibility_mask`).
+rolled, zoomed and colour-jittered together, with each supervision view masked to the pixels
+the input view also sees (:func:`gs4.train.losses.covisibility_mask`).
 """
 
 from __future__ import annotations
