@@ -15,7 +15,6 @@ import numpy as np
 import torch
 
 from gs4.data.classes import UNLABELLED
-
 from gs4.train.losses import ViewTargets, covisibility_mask
 from gs4.train.predictor_config import PredictorDataConfig
 from gs4.train.scenes import Scene
